@@ -20,8 +20,9 @@ from rich.console import Console
 from rich.table import Table
 
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
-from sc4dgs_ns.calib.paper import PaperConfig
-from sc4dgs_ns.calib.pipeline import CalibrationConfig, calibrate_scene
+from sc4dgs_ns.calib.config import PaperConfig
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.pipeline import calibrate_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DAVIS = ROOT.parent / "shared" / "data" / "davis-bmx-trees"

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from sc4dgs_ns.calib.config import IncrementalOptions
 from sc4dgs_ns.calib.optimise import BundleOptions, Observations, Reconstruction, bundle_adjust
 from sc4dgs_ns.errors import InputError
 
@@ -159,20 +160,6 @@ def triangulate(rays: np.ndarray, R: np.ndarray, t: np.ndarray, valid: np.ndarra
     _, _, Vt = np.linalg.svd(A)
     X = Vt[:, -1]
     return X[:, :3] / np.where(np.abs(X[:, 3:]) < 1e-12, 1e-12, X[:, 3:])
-
-
-@dataclass
-class IncrementalOptions:
-    """Settings of the incremental initialisation."""
-
-    min_common: int = 20  # fewest shared points for the initial pair
-    target_angle_deg: float = 5.0  # initial-pair parallax beyond which more angle does not help
-    min_triangulation_angle_deg: float = 1.0  # a new point needs this much parallax between its views
-    pnp_threshold_px: float = 4.0
-    max_reprojection_px: float = 4.0  # reject a new point above this error in any registered view
-    ba_growth: float = 1.25  # global bundle adjustment whenever the registered count grew by this factor
-    ba_iterations: int = 15
-    seed: int = 0
 
 
 def _angles_deg(R: np.ndarray, t: np.ndarray, X: np.ndarray, valid: np.ndarray) -> np.ndarray:

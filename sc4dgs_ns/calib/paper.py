@@ -7,42 +7,14 @@ per-frame quaternions + translations, one shared focal and the H 3D points (7N +
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from sc4dgs_ns.calib.config import PaperConfig
 from sc4dgs_ns.calib.optimise import Observations
 from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.geometry import make_w2c, quat_to_rotmat
-
-
-@dataclass
-class PaperConfig:
-    """Paper-mode optimisation settings (learning rates as in the paper)."""
-
-    iterations: int = 2000
-    """Adam iterations."""
-    lr_quat: float = 0.01
-    """Learning rate of the per-frame quaternions."""
-    lr_trans: float = 0.01
-    """Learning rate of the per-frame translations."""
-    lr_focal: float = 1.0
-    """Learning rate of the shared focal (pixels)."""
-    lr_points: float = 0.01
-    """Learning rate of the 3D points."""
-    focal_init_factor: float = 1.0
-    """Initial focal (x image width)."""
-    distance_weight: float = 1.0
-    """Weight of the pairwise-distance term."""
-    depth_weight: float = 1.0
-    """Weight of the ReLU(-depth) term."""
-    init_noise: float = 0.01
-    """Standard deviation of the random initial rotations (quaternion noise) and translations."""
-    seed: int = 0
-    """Random seed of the initialisation."""
-    log_every: int = 50
-    """Record the loss every this many iterations."""
 
 
 def paper_losses(quat: torch.Tensor, trans: torch.Tensor, focal: torch.Tensor, points: torch.Tensor,

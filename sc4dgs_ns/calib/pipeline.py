@@ -3,14 +3,13 @@ output folder and a cache keyed by the input frames/masks and the config (a repe
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import platform
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -18,55 +17,13 @@ from sc4dgs_ns.calib.export import (camera_set, plot_trajectory, relative_file_p
                                     write_calibration_json, write_colmap_model, write_ply)
 from sc4dgs_ns.calib.initialise import tracks_to_observations
 from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
-from sc4dgs_ns.calib.paper import PaperConfig, paper_solve
-from sc4dgs_ns.calib.solve import SolverConfig, SolveResult, solve
+from sc4dgs_ns.calib.config import (CACHE_VERSION, CALIBRATION_FILE, COLMAP_DIR, PLY_FILE, POINTS_FILE,
+                                    TRACKS_FILE, TRAJECTORY_FILE, TRANSFORMS_FILE, CalibrationConfig)
+from sc4dgs_ns.calib.paper import paper_solve
+from sc4dgs_ns.calib.solve import SolveResult, solve
 from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json, write_transforms_json
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.io_utils import save_npz_atomic
-from sc4dgs_ns.spe.config import SpeConfig
-
-CALIBRATION_FILE = "calibration.json"
-TRANSFORMS_FILE = "transforms.json"
-TRACKS_FILE = "tracks.npz"
-COLMAP_DIR = "sparse/0"
-PLY_FILE = "structural_points.ply"
-POINTS_FILE = "structural_points.npz"
-TRAJECTORY_FILE = "trajectory.png"
-CACHE_VERSION = 1
-
-
-@dataclass
-class CalibrationConfig:
-    """Self-calibration of a monocular video (SPE + cameras, one focal and the structural 3D points)."""
-
-    mode: Literal["default", "paper"] = "default"
-    """default: robust initialisation + bundle adjustment; paper: the published joint Adam optimisation."""
-    spe: SpeConfig = field(default_factory=SpeConfig)
-    """Structural points extraction."""
-    solver: SolverConfig = field(default_factory=SolverConfig)
-    """Default-mode solver settings."""
-    paper: PaperConfig = field(default_factory=PaperConfig)
-    """Paper-mode settings."""
-    min_points_per_frame: int = 8
-    """A frame with fewer tracked structural points than this cannot be calibrated (input error naming it)."""
-    use_cache: bool = True
-    """Return the previous result when the frames, masks and config are unchanged."""
-    reference: Optional[Path] = None
-    """Reference cameras (transforms.json or COLMAP sparse/0), only for the trajectory plot and the metrics in
-    calibration.json; default: the scene's gt_transforms.json when present. Never used by the calibration."""
-
-    def to_json(self) -> dict:
-        def conv(v):
-            if isinstance(v, Path):
-                return str(v)
-            if isinstance(v, dict):
-                return {k: conv(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [conv(x) for x in v]
-            return v
-
-        return conv(dataclasses.asdict(self))
-
 
 @dataclass
 class CalibrationResult:

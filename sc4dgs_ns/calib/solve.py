@@ -8,52 +8,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sc4dgs_ns.calib.initialise import (IncrementalOptions, choose_initial_pair, frame_table,
+from sc4dgs_ns.calib.config import SolverConfig
+from sc4dgs_ns.calib.initialise import (choose_initial_pair, frame_table,
                                         homography_inlier_ratio, initialise_incremental, initialise_rotation,
                                         motion_summary, point_table, register_frame, triangulate)
 from sc4dgs_ns.calib.optimise import BundleOptions, Observations, Reconstruction, bundle_adjust, project
 from sc4dgs_ns.geometry import make_w2c
-
-
-@dataclass
-class SolverConfig:
-    """Default-mode calibration settings."""
-
-    focal_factors: tuple[float, ...] = (0.6, 1.2, 2.4)
-    """Focal hypotheses (x image width) tried besides the homography estimate; the lowest final cost wins."""
-    focal_agreement: float = 0.005
-    """Stop trying hypotheses once two converge to focals this close (relative)."""
-    static_motion_px: float = 1.0
-    """A video whose tracks move less than this (median first-to-last displacement) is a static camera."""
-    static_focal_factor: float = 1.0
-    """Focal (x image width) reported for a static camera, where the focal is unobservable."""
-    rotation_inlier_ratio: float = 0.9
-    """Treat the video as rotation-dominant when one homography explains this fraction of the tracks shared by the
-    widest-baseline frame pair (within homography_threshold_px)..."""
-    homography_threshold_px: float = 1.5
-    """Inlier threshold of that homography test (pixels)."""
-    min_parallax_deg: float = 0.5
-    """...or when no frame pair has this much parallax."""
-    rotation_translation_prior: float = 100.0
-    """Rotation-dominant video: weight pulling translations towards 0 in the final bundle adjustment."""
-    outlier_px: float = 3.0
-    """Observations above max(this, 3 x median) reprojection error are dropped before the final adjustment."""
-    loss: str = "cauchy"
-    """Robust loss of the final bundle adjustment: huber, cauchy or l2."""
-    loss_scale_px: float = 1.0
-    """Largest scale of the robust loss (pixels); it shrinks to 1.5 x the median error as outliers go."""
-    min_loss_scale_px: float = 0.1
-    """Smallest scale of the robust loss (pixels)."""
-    refine_k1: bool = False
-    """Also estimate one radial distortion coefficient k1."""
-    final_iterations: int = 100
-    """Iterations of the final global bundle adjustment."""
-    max_keyframes: int = 150
-    """Longer videos are first calibrated on this many evenly spaced keyframes (0: all frames at once)."""
-    long_final_iterations: int = 15
-    """Iterations of each all-frames adjustment after the keyframes (one outlier-rejection round)."""
-    incremental: IncrementalOptions = field(default_factory=IncrementalOptions)
-    """Incremental registration settings."""
 
 
 @dataclass

@@ -9,7 +9,8 @@ from typing import Optional
 import tyro
 from rich.console import Console
 
-from sc4dgs_ns.calib.pipeline import CalibrationConfig, calibrate_scene
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.pipeline import calibrate_scene
 from sc4dgs_ns.errors import InputError, run_cli
 
 

@@ -22,7 +22,7 @@ import torch
 from nerfstudio.cameras.cameras import Cameras, CameraType
 from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
 from nerfstudio.data.scene_box import SceneBox
-from sc4dgs_ns.calib.pipeline import CalibrationConfig
+from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.errors import InputError
 
 REFERENCE_CAMERAS_FILE = "gt_transforms.json"
@@ -176,7 +176,8 @@ class Sc4dgsDataParser(DataParser):
         if not data.exists():
             raise InputError(f"--data {data}: scene not found; give a folder with images/ or a video")
         if not self.config.use_reference_cameras:
-            from sc4dgs_ns.calib.pipeline import PLY_FILE, calibrate_scene
+            from sc4dgs_ns.calib.config import PLY_FILE
+            from sc4dgs_ns.calib.pipeline import calibrate_scene
 
             result = calibrate_scene(data, self.config.output_dir, self.config.calibration, progress=True)
             return _from_transforms(result.transforms_path, Path(result.output_dir) / PLY_FILE)

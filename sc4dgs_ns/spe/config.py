@@ -10,6 +10,9 @@ from typing import Literal, Optional
 
 from sc4dgs_ns.errors import InputError
 
+TRACKS_FILE = "tracks.npz"
+"""The structural points of a scene, in its output folder (:meth:`sc4dgs_ns.spe.extract.StructuralPoints.save`)."""
+
 
 @dataclass
 class SpeConfig:

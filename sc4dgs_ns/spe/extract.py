@@ -24,12 +24,11 @@ from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
 from sc4dgs_ns.spe.candidates import dilate_mask, structural_candidates
-from sc4dgs_ns.spe.config import SpeConfig
+from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 from sc4dgs_ns.spe.trackers import Tracker, make_tracker
 
 logger = logging.getLogger(__name__)
 
-TRACKS_FILE = "tracks.npz"
 TRACKS_KEYS = ("points_2d", "point_ids", "num_points", "image_size", "frame_names", "times", "config_json")
 
 

@@ -10,7 +10,8 @@ import pytest
 from PIL import Image
 
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
-from sc4dgs_ns.calib.pipeline import CalibrationConfig, calibrate_scene
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.pipeline import calibrate_scene
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene

@@ -9,8 +9,9 @@ import pytest
 
 from sc4dgs_ns.calib.export import camera_set
 from sc4dgs_ns.calib.metrics import read_cameras
-from sc4dgs_ns.calib.paper import PaperConfig
-from sc4dgs_ns.calib.pipeline import CalibrationConfig, calibrate_tracks_file
+from sc4dgs_ns.calib.config import PaperConfig
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.pipeline import calibrate_tracks_file
 from sc4dgs_ns.cli.eval_cameras import EvalCamerasArgs
 from sc4dgs_ns.cli.eval_cameras import main as eval_main
 from sc4dgs_ns.io_utils import save_npz_atomic

@@ -8,7 +8,8 @@ import pytest
 from sc4dgs_ns.calib.export import camera_set
 from sc4dgs_ns.calib.initialise import tracks_to_observations
 from sc4dgs_ns.calib.metrics import camera_metrics
-from sc4dgs_ns.calib.solve import SolverConfig, solve
+from sc4dgs_ns.calib.config import SolverConfig
+from sc4dgs_ns.calib.solve import solve
 from sc4dgs_ns.errors import InputError
 
 from synthetic_tracks import make_tracks

@@ -74,7 +74,7 @@ def test_missing_data_is_an_input_error(tmp_path):
 
 
 def test_self_calibrated_cameras_and_structural_seed_points(calib_scene):
-    from sc4dgs_ns.calib.pipeline import PLY_FILE
+    from sc4dgs_ns.calib.config import PLY_FILE
     from sc4dgs_ns.ns.dataparser import read_ply_points
 
     config = Sc4dgsDataParserConfig(data=calib_scene, min_seed_points=300)
@@ -96,7 +96,7 @@ def test_self_calibrated_cameras_and_structural_seed_points(calib_scene):
 
 
 def test_colmap_reference_cameras_match_the_transforms(calib_scene):
-    from sc4dgs_ns.calib.pipeline import COLMAP_DIR
+    from sc4dgs_ns.calib.config import COLMAP_DIR
 
     base = Sc4dgsDataParserConfig(data=calib_scene, min_seed_points=0).setup().get_dataparser_outputs("train")
     colmap = Sc4dgsDataParserConfig(data=calib_scene, use_reference_cameras=True, min_seed_points=0,
