@@ -1,6 +1,6 @@
 """Training-step throughput of the sc4dgs model at a fixed Gaussian count, and where the time goes.
 
-Builds :class:`~sc4dgs_ns.model.sc4dgs_model.Sc4dgsModel` directly (no data loading, no densification) with N random
+Builds :class:`~sc4dgs_ns.ns.model.Sc4dgsModel` directly (no data loading, no densification) with N random
 Gaussians in front of a 480x270 camera and times full training steps (render at a time, splatfacto loss, backward,
 Adam on every parameter group) for several settings, plus the two parts alone: the deformation MLP (forward + backward)
 and the rasterizer (gsplat forward + backward). Median of CUDA-event-timed steps after a warm-up.
@@ -55,7 +55,7 @@ def _model(cfg: StepBenchConfig, setting: str):
     from nerfstudio.data.scene_box import SceneBox
 
     from sc4dgs_ns.model.deformation import DeformationConfig
-    from sc4dgs_ns.model.sc4dgs_model import Sc4dgsModelConfig
+    from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 
     g = torch.Generator().manual_seed(0)
     xyz = torch.randn(cfg.gaussians, 3, generator=g) * 0.6 + torch.tensor([0.0, 0.0, 0.0])
@@ -92,57 +92,75 @@ def _time(fn, steps: int) -> float:
     return statistics.median(times)
 
 
+def _optimizers(model, steps: int):
+    """The sc4dgs preset's per-group optimizers (nerfstudio ``Optimizers``), as the trainer builds them."""
+    from nerfstudio.engine.optimizers import Optimizers
+
+    from sc4dgs_ns.ns.method import sc4dgs_trainer_config
+
+    config = sc4dgs_trainer_config("bench", steps, model.config).optimizers
+    groups = model.get_param_groups()
+    return Optimizers({name: config[name] for name in groups}, groups)
+
+
+def _time_mlp(model, steps: int) -> float:
+    means = model.means.detach()
+    times = torch.full((means.shape[0], 1), 0.5, device="cuda")
+
+    def mlp():
+        outs = model.deformation(means, times)
+        sum(o.float().sum() for o in outs).backward()
+
+    return _time(mlp, steps)
+
+
+def _time_rasterizer(model, camera, cfg: StepBenchConfig) -> float:
+    from sc4dgs_ns.model.rasterize import rasterize_gaussians
+
+    K = camera.get_intrinsics_matrices().cuda()
+    viewmat = torch.eye(4, device="cuda")[None]
+    viewmat[0, 2, 3] = 3.0
+
+    def raster():
+        img, _, _ = rasterize_gaussians(model.means, model.quats, torch.exp(model.scales),
+                                        torch.sigmoid(model.opacities).squeeze(-1),
+                                        torch.sigmoid(model.features_dc), viewmat, K, cfg.width, cfg.height,
+                                        packed=False)
+        img.sum().backward()
+
+    return _time(raster, cfg.steps)
+
+
 def bench_setting(cfg: StepBenchConfig, setting: str) -> dict:
+    """One setting's training step as the trainer runs it: forward at a random time, splatfacto's loss, backward,
+    every optimizer group's step and scheduler-free Adam update, with the model's step callback."""
     torch.backends.cuda.matmul.allow_tf32 = setting in ("tf32", "bf16")
     torch.backends.cudnn.allow_tf32 = setting in ("tf32", "bf16")
     model = _model(cfg, setting)
     camera = _camera(cfg)
-    params = [p for group in model.get_param_groups().values() for p in group]
-    optimizer = torch.optim.Adam(params, lr=1e-4)
-    image = torch.rand(cfg.height, cfg.width, 3, device="cuda")
-    batch = {"image": image}
+    optimizers = _optimizers(model, cfg.steps + 10)
+    batch = {"image": torch.rand(cfg.height, cfg.width, 3, device="cuda")}
     camera_times = torch.rand(1000, generator=torch.Generator().manual_seed(1)).tolist()
     state = {"i": 0}
 
     def step():
+        model.step_cb(optimizers, state["i"])
         camera.times = torch.full((1, 1), camera_times[state["i"] % 1000], device="cuda")
         state["i"] += 1
-        outputs = model.get_outputs(camera.clone() if hasattr(camera, "clone") else camera)
+        outputs = model.get_outputs(camera)
         loss = sum(model.get_loss_dict(outputs, batch).values())
-        optimizer.zero_grad(set_to_none=True)
+        optimizers.zero_grad_all()
         loss.backward()
-        optimizer.step()
+        optimizers.optimizer_step_all()
 
     torch.cuda.reset_peak_memory_stats()
     step_ms = _time(step, cfg.steps)
     row = {"setting": setting, "step_ms": step_ms, "iters_per_s": 1000.0 / step_ms,
            "peak_mb": torch.cuda.max_memory_allocated() / 2**20}
-    if setting != "static":
-        means = model.means.detach()
-        times = torch.full((means.shape[0], 1), 0.5, device="cuda")
-
-        def mlp():
-            outs = model.deformation(means, times)
-            sum(o.float().sum() for o in outs).backward()
-
-        row["mlp_ms"] = _time(mlp, cfg.steps)
+    if setting == "static":
+        row["raster_ms"] = _time_rasterizer(model, camera, cfg)
     else:
-        from sc4dgs_ns.model.rasterize import rasterize_gaussians
-
-        K = camera.get_intrinsics_matrices().cuda()
-        viewmat = torch.eye(4, device="cuda")[None]
-        viewmat[0, 2, 3] = 3.0
-
-        def raster():
-            img, _, _ = rasterize_gaussians(model.means, model.quats, torch.exp(model.scales),
-                                            torch.sigmoid(model.opacities).squeeze(-1),
-                                            torch.sigmoid(model.features_dc), viewmat, K, cfg.width, cfg.height,
-                                            packed=False)
-            img.sum().backward()
-
-        row["raster_ms"] = _time(raster, cfg.steps)
-    del model, optimizer
-    torch.cuda.empty_cache()
+        row["mlp_ms"] = _time_mlp(model, cfg.steps)
     return row
 
 

@@ -41,6 +41,15 @@ def _xp(x: Any):
     return np
 
 
+def _constant_like(value: np.ndarray, like: Any) -> Any:
+    """A numpy constant as the type of ``like``: a tensor on ``like``'s device with its dtype, or the array itself."""
+    if _is_torch(like):
+        import torch
+
+        return torch.as_tensor(value, dtype=like.dtype, device=like.device)
+    return value
+
+
 def _swap_last(x: Any) -> Any:
     return x.transpose(-1, -2) if _is_torch(x) else np.swapaxes(x, -1, -2)
 
@@ -108,14 +117,12 @@ def invert_rigid(matrix: Any) -> Any:
 
 def opencv_w2c_to_opengl_c2w(w2c: Any) -> Any:
     """OpenCV world-to-camera ``[..., 4, 4]`` -> nerfstudio/OpenGL camera-to-world ``[..., 4, 4]``."""
-    flip = OPENCV_TO_OPENGL_AXES if not _is_torch(w2c) else _xp(w2c).as_tensor(OPENCV_TO_OPENGL_AXES, dtype=w2c.dtype)
-    return invert_rigid(w2c) @ flip
+    return invert_rigid(w2c) @ _constant_like(OPENCV_TO_OPENGL_AXES, w2c)
 
 
 def opengl_c2w_to_opencv_w2c(c2w: Any) -> Any:
     """nerfstudio/OpenGL camera-to-world ``[..., 4, 4]`` -> OpenCV world-to-camera ``[..., 4, 4]``."""
-    flip = OPENCV_TO_OPENGL_AXES if not _is_torch(c2w) else _xp(c2w).as_tensor(OPENCV_TO_OPENGL_AXES, dtype=c2w.dtype)
-    return invert_rigid(c2w @ flip)
+    return invert_rigid(c2w @ _constant_like(OPENCV_TO_OPENGL_AXES, c2w))
 
 
 def camera_centres(w2c: Any) -> Any:

@@ -1,1 +1,1 @@
-"""Thin nerfstudio glue: the sc4dgs method presets and the sc4dgs-data DataParser."""
+"""Thin nerfstudio glue: the sc4dgs method presets, the sc4dgs-data DataParser and the nerfstudio model."""

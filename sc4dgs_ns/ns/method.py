@@ -25,7 +25,7 @@ from sc4dgs_ns.ns.dataparser import Sc4dgsDataParserConfig
 if TYPE_CHECKING:
     from nerfstudio.engine.trainer import TrainerConfig
     from nerfstudio.plugins.types import MethodSpecification
-    from sc4dgs_ns.model.sc4dgs_model import Sc4dgsModelConfig
+    from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 
 install_excepthook()
 register_checkpoint_safe_globals()
@@ -97,7 +97,7 @@ def sc4dgs_trainer_config(method_name: str, max_steps: int, model: Sc4dgsModelCo
 
 def _sc4dgs() -> MethodSpecification:
     from nerfstudio.plugins.types import MethodSpecification
-    from sc4dgs_ns.model.sc4dgs_model import Sc4dgsModelConfig
+    from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 
     return MethodSpecification(
         config=sc4dgs_trainer_config("sc4dgs", 20000, Sc4dgsModelConfig(deformation_warmup_steps=1000)),
@@ -107,7 +107,7 @@ def _sc4dgs() -> MethodSpecification:
 
 def _sc4dgs_long() -> MethodSpecification:
     from nerfstudio.plugins.types import MethodSpecification
-    from sc4dgs_ns.model.sc4dgs_model import Sc4dgsModelConfig
+    from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 
     return MethodSpecification(
         config=sc4dgs_trainer_config(
@@ -120,7 +120,7 @@ def _sc4dgs_cpu_smoke() -> MethodSpecification:
     from nerfstudio.configs.base_config import LoggingConfig, MachineConfig
     from nerfstudio.plugins.types import MethodSpecification
     from sc4dgs_ns.model.deformation import DeformationConfig
-    from sc4dgs_ns.model.sc4dgs_model import Sc4dgsModelConfig
+    from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 
     model = Sc4dgsModelConfig(deformation=DeformationConfig(depth=4, width=64, skips=(2,)),
                               deformation_warmup_steps=100, warmup_length=50, refine_every=50, num_downscales=0,

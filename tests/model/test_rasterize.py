@@ -405,3 +405,29 @@ def test_camera_batch_equals_single_cameras_and_empty_scene():
     empty = [t[:0] for t in scene]
     img, alpha, meta = rasterize_gaussians(*empty, viewmats, Ks, width, height, backgrounds=torch.ones(1, 3))
     assert torch.all(img == 1) and torch.all(alpha == 0) and meta["radii"].shape == (1, 0)
+
+
+def _relative_error(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).norm() / b.norm().clamp_min(1e-12))
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("num_gaussians", [1000, 20000])
+def test_gsplat_matches_the_torch_reference_on_cuda(num_gaussians):
+    """gsplat's CUDA kernels and the torch reference agree on images and on every parameter's gradient (480x270;
+    measured on an H200: image mean abs. difference 3e-7, gradient relative error <= 2.5e-5)."""
+    width, height = 480, 270
+    scene = [x.cuda() for x in _random_scene(num_gaussians, seed=num_gaussians)]
+    viewmats, Ks = (x.cuda() for x in _camera(width, height, 400.0))
+    weights = torch.rand(height, width, 4, generator=torch.Generator().manual_seed(1)).cuda()
+    results = {}
+    for backend in ("gsplat", "torch"):
+        params = [x.clone().requires_grad_(True) for x in scene]
+        image, alpha, _ = rasterize_gaussians(*params, viewmats, Ks, width, height, backend=backend)
+        (torch.cat([image[0], alpha[0]], -1) * weights).sum().backward()
+        results[backend] = (image.detach(), alpha.detach(), [p.grad for p in params])
+    (img_gs, alpha_gs, grads_gs), (img_ref, alpha_ref, grads_ref) = results["gsplat"], results["torch"]
+    assert (img_gs - img_ref).abs().mean() < 1e-5
+    assert (alpha_gs - alpha_ref).abs().mean() < 1e-5
+    for name, g_gs, g_ref in zip(("means", "quats", "scales", "opacities", "colors"), grads_gs, grads_ref):
+        assert _relative_error(g_gs, g_ref) < 2e-4, name

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
 import torch
 
 from nerfstudio.cameras.cameras import Cameras, CameraType
 from nerfstudio.data.scene_box import SceneBox
 from sc4dgs_ns.model.deformation import DeformationConfig
-from sc4dgs_ns.model.sc4dgs_model import GAUSSIAN_KEYS, Sc4dgsModel, Sc4dgsModelConfig
+from sc4dgs_ns.ns.model import GAUSSIAN_KEYS, Sc4dgsModel, Sc4dgsModelConfig
 
 WIDTH, HEIGHT = 32, 24
 
@@ -121,3 +122,82 @@ def test_state_dict_round_trip_renders_identically():
     with torch.no_grad():
         got = reloaded.get_outputs_for_camera(_camera(0.4))["rgb"]
     assert torch.allclose(got, expected, atol=1e-6, rtol=0)
+
+
+def _as_splatfacto_on_cpu(monkeypatch) -> None:
+    """Let splatfacto's own ``get_outputs`` run on the CPU: its gsplat call goes to the torch reference rasterizer
+    and its ``.cuda()`` calls are no-ops."""
+    import nerfstudio.models.splatfacto as splatfacto_module
+
+    from sc4dgs_ns.model.rasterize import rasterize_gaussians
+
+    def reference(*args, sparse_grad=False, **kwargs):
+        return rasterize_gaussians(*args, backend="torch", **kwargs)
+
+    monkeypatch.setattr(splatfacto_module, "rasterization", reference)
+    monkeypatch.setattr(torch.Tensor, "cuda", lambda self, *a, **k: self)
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_without_deformation_outputs_equal_splatfacto(monkeypatch, training):
+    from nerfstudio.models.splatfacto import SplatfactoModel
+
+    _as_splatfacto_on_cpu(monkeypatch)
+    model = _model(use_deformation=False, deformation_warmup_steps=0)
+    model.train(training)
+    model.step_cb(SimpleNamespace(optimizers={}), 250)  # SH degree 1 in use
+    torch.manual_seed(0)
+    ours = model.get_outputs(_camera(0.3))
+    torch.manual_seed(0)
+    theirs = SplatfactoModel.get_outputs(model, _camera(0.3))
+    assert set(ours) == set(theirs)
+    for key in ("rgb", "depth", "accumulation", "background"):
+        if theirs[key] is None:
+            assert ours[key] is None
+        else:
+            assert torch.allclose(ours[key], theirs[key], atol=1e-6), key
+
+
+def test_crop_box_selects_on_deformed_means():
+    from nerfstudio.data.scene_box import OrientedBox
+
+    model = _model(deformation_warmup_steps=0)
+    with torch.no_grad():  # every Gaussian moves by +10 in x at any time: outside the box canonically, inside deformed
+        model.deformation.head_means.bias.copy_(torch.tensor([10.0, 0.0, 0.0]))
+        model.gauss_params["means"].sub_(torch.tensor([10.0, 0.0, 0.0]))
+    model.eval()
+    box = OrientedBox(R=torch.eye(3), T=torch.zeros(3), S=torch.full((3,), 2.0))
+    with torch.no_grad():
+        cropped = model.get_outputs_for_camera(_camera(0.5), obb_box=box)
+        uncropped = model.get_outputs_for_camera(_camera(0.5))
+    assert cropped["accumulation"].max() > 0.1
+    assert torch.allclose(cropped["rgb"], uncropped["rgb"], atol=1e-6)
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("use_deformation", [False, True])
+def test_cuda_forward_backward_at_480x270_and_splatfacto_parity(use_deformation):
+    from nerfstudio.models.splatfacto import SplatfactoModel
+
+    model = _model(num_points=20000, use_deformation=use_deformation, deformation_warmup_steps=0).cuda()
+    _perturb_mlp(model)
+    model.train()
+    model.step_cb(SimpleNamespace(optimizers={}), 1)
+    c2w = torch.eye(4)[:3].clone()
+    c2w[2, 3] = 3.0
+    camera = Cameras(camera_to_worlds=c2w[None], fx=400.0, fy=400.0, cx=240.0, cy=135.0, width=480, height=270,
+                     camera_type=CameraType.PERSPECTIVE, times=torch.tensor([[0.3]])).to("cuda")
+    outputs = model.get_outputs(camera)
+    assert outputs["rgb"].shape == (270, 480, 3) and outputs["rgb"].is_cuda
+    loss = sum(model.get_loss_dict(outputs, {"image": torch.full((270, 480, 3), 0.5, device="cuda")}).values())
+    loss.backward()
+    assert torch.isfinite(model.means.grad).all() and model.means.grad.abs().sum() > 0
+    if use_deformation:
+        assert sum(p.grad.abs().sum() for p in model.deformation.parameters()) > 0
+    else:
+        model.eval()
+        with torch.no_grad():
+            ours = model.get_outputs(camera)
+            theirs = SplatfactoModel.get_outputs(model, camera)
+        assert torch.allclose(ours["rgb"], theirs["rgb"], atol=1e-6)
+        assert torch.allclose(ours["depth"], theirs["depth"], atol=1e-5)

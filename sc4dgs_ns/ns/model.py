@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Dict, Iterator, List, Literal, Optional, Type, Union
+from typing import Dict, Iterator, List, Literal, Type, Union
 
 import torch
 from torch.nn import Parameter
@@ -19,8 +19,6 @@ from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoMode
 from sc4dgs_ns.compat import use_bundled_ffmpeg
 from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c
 from sc4dgs_ns.model.deformation import DeformationConfig, DeformationField, deform_gaussians
-
-use_bundled_ffmpeg()  # ns-render loads this module (from the run's config.yml) before it looks for ffmpeg
 
 GAUSSIAN_KEYS = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
 """Per-Gaussian parameters, as splatfacto stores them (log scales, logit opacities, SH coefficients)."""
@@ -63,6 +61,7 @@ class Sc4dgsModel(SplatfactoModel):
     config: Sc4dgsModelConfig
 
     def populate_modules(self) -> None:
+        use_bundled_ffmpeg()  # for ns-render's videos, on machines without a system ffmpeg
         seed_points = self.seed_points
         if seed_points is not None:
             # splatfacto builds seed colours directly on CUDA; hide them and set the colours here instead.
@@ -78,7 +77,7 @@ class Sc4dgsModel(SplatfactoModel):
         self.deformation = DeformationField(self.config.deformation)
         # The training step, saved with the checkpoint so that a reloaded model renders as it did when saved
         # (splatfacto assumes a fully trained model, step 30000, on load).
-        self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long))
+        self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long, device=self.means.device))
 
     def load_state_dict(self, dict, **kwargs):  # type: ignore
         result = super().load_state_dict(dict, **kwargs)
@@ -98,10 +97,8 @@ class Sc4dgsModel(SplatfactoModel):
         """Whether the deformation is applied now (on, and past the static warm-up)."""
         return self.config.use_deformation and self.step >= self.config.deformation_warmup_steps
 
-    def _deformed(self, time: float, keep: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+    def _deformed(self, time: float) -> Dict[str, torch.Tensor]:
         params = {name: self.gauss_params[name] for name in GAUSSIAN_KEYS}
-        if keep is not None:
-            params = {name: value[keep] for name, value in params.items()}
         if not self.deformation_active():
             return params
         means = params["means"]  # [N, 3]
@@ -119,7 +116,13 @@ class Sc4dgsModel(SplatfactoModel):
         return {name: value.detach().clone() for name, value in self._deformed(time).items()}
 
     def get_outputs(self, camera: Cameras) -> Dict[str, Union[torch.Tensor, List]]:
-        """Render one camera at its time (``camera.times``; 0 when it has none)."""
+        """Render one camera at its time (``camera.times``; 0 when it has none).
+
+        splatfacto's ``get_outputs`` step by step, with two differences: the Gaussians are deformed to the camera's
+        time first (so the crop box and everything after it see the deformed scene), and rendering goes through
+        :func:`~sc4dgs_ns.model.rasterize.rasterize_gaussians` (splatfacto calls gsplat and ``.cuda()`` directly,
+        which cannot run on the CPU). ``tests/ns/test_model.py`` checks that with the deformation off the outputs
+        equal splatfacto's."""
         from sc4dgs_ns.model.rasterize import rasterize_gaussians
 
         if self.training:
@@ -129,13 +132,13 @@ class Sc4dgsModel(SplatfactoModel):
             c2w = camera.camera_to_worlds
         time = float(camera.times.reshape(-1)[0]) if camera.times is not None else 0.0
 
-        keep = None
+        gaussians = self._deformed(time)
         if self.crop_box is not None and not self.training:
-            keep = self.crop_box.within(self.means).squeeze()
+            keep = self.crop_box.within(gaussians["means"]).squeeze()
             if keep.sum() == 0:
                 return self.get_empty_outputs(int(camera.width.item()), int(camera.height.item()),
                                               self.background_color)
-        gaussians = self._deformed(time, keep)
+            gaussians = {name: value[keep] for name, value in gaussians.items()}
 
         scale_factor = self._get_downscale_factor()
         camera.rescale_output_resolution(1 / scale_factor)
@@ -178,10 +181,11 @@ class Sc4dgsModel(SplatfactoModel):
 
         background = self._get_background_color()
         rgb = torch.clamp(render[..., :3] + (1 - alpha) * background, 0.0, 1.0)
+        if self.config.use_bilateral_grid and self.training and camera.metadata and "cam_idx" in camera.metadata:
+            rgb = self._apply_bilateral_grid(rgb, camera.metadata["cam_idx"], H, W)
         depth = None
         if render_mode == "RGB+ED":
             depth = torch.where(alpha > 0, render[..., 3:4], render[..., 3:4].detach().max()).squeeze(0)
-        if not self.training:
+        if background.shape[0] == 3 and not self.training:
             background = background.expand(H, W, 3)
         return {"rgb": rgb.squeeze(0), "depth": depth, "accumulation": alpha.squeeze(0), "background": background}
-

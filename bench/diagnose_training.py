@@ -1,0 +1,173 @@
+"""Train an sc4dgs preset through nerfstudio's Trainer and log the model's health as it trains.
+
+Every ``--log-every`` steps one line: Gaussian count, opacity and scale statistics, non-finite parameters, the size
+of the deformation at t = 0.5, and a held-out frame rendered in eval mode (PSNR, mean alpha). This is the run that
+tells *when* a model stops drawing (pruned away, NaN, eval-time state); a JSON of all lines goes to ``--output``.
+
+    python bench/diagnose_training.py --data ../shared/data/davis-bmx-trees --method sc4dgs --steps 4000 \
+        --calibration-dir /tmp/davis-calib --output /tmp/diag.json
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from sc4dgs_ns.io_utils import write_json_atomic  # noqa: E402
+
+
+@dataclass
+class DiagnoseConfig:
+    """Train with health logging."""
+
+    data: Path
+    """Scene folder (images/ + masks/, or any layout sc4dgs-data reads)."""
+    method: str = "sc4dgs"
+    """Registered preset: sc4dgs, sc4dgs-long or sc4dgs-cpu-smoke."""
+    steps: int = 4000
+    """Training steps."""
+    log_every: int = 250
+    """Steps between health lines."""
+    calibration_dir: Optional[Path] = None
+    """Calibration output/cache folder (default: <scene>/sc4dgs/)."""
+    output: Path = Path("diagnose.json")
+    """Where the health lines go (JSON)."""
+    run_dir: Path = Path("outputs-diagnose")
+    """nerfstudio run folder."""
+    device: Optional[str] = None
+    """Training device (cuda or cpu; default: the preset's)."""
+    check_every: int = 10
+    """Steps between checks that every parameter and the last means2d gradient are finite (the first failure is
+    recorded in detail)."""
+    model_overrides: dict[str, str] = field(default_factory=dict)
+    """Model config fields to override, e.g. cull_scale_thresh=2.0 (values are parsed as Python literals)."""
+
+
+def _health(model, eval_camera, eval_image: torch.Tensor, step: int) -> dict:
+    """One health record of ``model`` at ``step`` (renders ``eval_camera`` in eval mode)."""
+    from sc4dgs_ns.ns.model import GAUSSIAN_KEYS
+
+    with torch.no_grad():
+        params = {k: model.gauss_params[k] for k in GAUSSIAN_KEYS}
+        opacity = torch.sigmoid(params["opacities"]).squeeze(-1)
+        scale_max = torch.exp(params["scales"]).amax(-1)
+        record = {
+            "step": step,
+            "gaussians": int(opacity.numel()),
+            "opacity_mean": float(opacity.mean()) if opacity.numel() else 0.0,
+            "opacity_over_0.05": float((opacity > 0.05).float().mean()) if opacity.numel() else 0.0,
+            "scale_max_median": float(scale_max.median()) if opacity.numel() else 0.0,
+            "scale_max_p99": float(torch.quantile(scale_max.float(), 0.99)) if opacity.numel() > 1 else 0.0,
+            "nonfinite_params": int(sum((~torch.isfinite(p)).sum() for p in params.values())),
+            "deformation_active": bool(model.deformation_active()),
+        }
+        if model.deformation_active() and opacity.numel():
+            d_means, d_quats, d_scales = model.deformation(params["means"], 0.5)
+            record["d_means_abs_mean"] = float(d_means.abs().mean())
+            record["d_log_scales_abs_max"] = float(d_scales.abs().max())
+            record["d_nonfinite"] = int(sum((~torch.isfinite(t)).sum() for t in (d_means, d_quats, d_scales)))
+        was_training = model.training
+        model.eval()
+        outputs = model.get_outputs_for_camera(eval_camera)
+        model.train(was_training)
+        gt = model.get_gt_img(eval_image)
+        rgb = outputs["rgb"]
+        if rgb.shape != gt.shape:  # a downscaled training resolution: compare at the render's size
+            gt = torch.nn.functional.interpolate(gt.permute(2, 0, 1)[None], size=rgb.shape[:2], mode="area")[0]
+            gt = gt.permute(1, 2, 0)
+        mse = float(((rgb - gt) ** 2).mean())
+        record["eval_psnr"] = -10 * math.log10(max(mse, 1e-10))
+        record["eval_alpha_mean"] = float(outputs["accumulation"].mean())
+    return record
+
+
+def _first_nonfinite(model, step: int) -> Optional[dict]:
+    """Details of the non-finite values in ``model`` after ``step``, or None when all are finite."""
+    with torch.no_grad():
+        groups = {name: int((~torch.isfinite(torch.cat([p.reshape(-1) for p in params]))).sum())
+                  for name, params in model.get_param_groups().items() if params}
+        grad = getattr(model, "info", {}).get("means2d")
+        grad = None if grad is None else grad.grad
+        bad_grad = 0 if grad is None else int((~torch.isfinite(grad)).any(-1).sum())
+        if not any(groups.values()) and bad_grad == 0:
+            return None
+        record = {"step": step, "nonfinite_per_group": groups, "gaussians_with_nonfinite_means2d_grad": bad_grad}
+        if bad_grad and grad is not None:
+            rows = (~torch.isfinite(grad)).any(-1).reshape(-1)
+            if rows.numel() == model.num_points:
+                scales = torch.exp(model.gauss_params["scales"][rows])
+                record["bad_scales_min_max"] = [float(scales.min()), float(scales.max())]
+                record["bad_opacity_mean"] = float(torch.sigmoid(model.gauss_params["opacities"][rows]).mean())
+                record["bad_depths"] = model.info["depths"].reshape(-1)[rows][:8].tolist()
+                record["bad_radii"] = model.info["radii"].reshape(-1)[rows][:8].tolist()
+        return record
+
+
+def main(cfg: DiagnoseConfig) -> list[dict]:
+    import ast
+
+    from nerfstudio.configs.method_configs import all_methods
+    from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
+    from rich.console import Console
+
+    console = Console()
+    trainer_config = all_methods[cfg.method]
+    trainer_config.max_num_iterations = cfg.steps
+    trainer_config.pipeline.datamanager.data = cfg.data
+    trainer_config.pipeline.datamanager.dataparser.output_dir = cfg.calibration_dir
+    trainer_config.output_dir = cfg.run_dir
+    trainer_config.vis = "tensorboard"
+    if cfg.device is not None:
+        trainer_config.machine.device_type = cfg.device
+    trainer_config.steps_per_eval_all_images = 10**9
+    trainer_config.steps_per_save = cfg.steps
+    trainer_config.save_only_latest_checkpoint = True
+    for name, value in cfg.model_overrides.items():
+        setattr(trainer_config.pipeline.model, name, ast.literal_eval(value))
+    trainer_config.set_timestamp()
+    trainer_config.save_config()
+    trainer = trainer_config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    pipeline = trainer.pipeline
+    eval_camera, eval_batch = pipeline.datamanager.next_eval_image(0)
+    records: list[dict] = []
+    start = time.time()
+
+    def log(step: int) -> None:
+        record = _health(pipeline.model, eval_camera, eval_batch["image"], step)
+        record["seconds"] = time.time() - start
+        records.append(record)
+        console.print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+        write_json_atomic(cfg.output, {"config": str(cfg), "records": records})
+
+    failures: list[dict] = []
+
+    def check(step: int) -> None:
+        if not failures and (failure := _first_nonfinite(pipeline.model, step)) is not None:
+            failures.append(failure)
+            console.print(f"[red]first non-finite values after step {step}: {failure}")
+            write_json_atomic(cfg.output.with_suffix(".nonfinite.json"), failure)
+
+    trainer.callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], log,
+                                              update_every_num_iters=cfg.log_every))
+    trainer.callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], check,
+                                              update_every_num_iters=cfg.check_every))
+    trainer.train()
+    log(cfg.steps)
+    console.print(f"config: {trainer_config.get_base_dir() / 'config.yml'}")
+    return records
+
+
+if __name__ == "__main__":
+    main(tyro.cli(DiagnoseConfig))
