@@ -1,6 +1,6 @@
 """End to end on the CPU: ns-train sc4dgs-cpu-smoke on a self-calibrated tiny synthetic video (with and without the
-deformation), ns-eval, checkpoint reload, export at two times, camera paths (rendered in-process: ns-render needs
-ffmpeg)."""
+deformation), ns-eval against the training's own last evaluation, checkpoint reload, export at two times, camera
+paths (rendered in-process: ns-render needs ffmpeg)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ def _train(scene: Path, out: Path, name: str, deformation: bool) -> Path:
     cmd = [str(BIN / "ns-train"), "sc4dgs-cpu-smoke", "--data", str(scene), "--output-dir", str(out),
            "--experiment-name", "e2e", "--timestamp", name, "--max-num-iterations", str(ITERATIONS),
            "--vis", "tensorboard", "--pipeline.model.use-deformation", str(deformation),
+           "--steps-per-eval-all-images", str(ITERATIONS - 1),  # the last step's model, evaluated in training
            "--pipeline.datamanager.camera-res-scale-factor", str(RES_SCALE),
            "sc4dgs-data", "--min-seed-points", "1000"]
     result = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=900)
@@ -56,12 +57,17 @@ def pipeline(runs):
     return pipeline, checkpoint
 
 
-def _train_losses(config: Path) -> np.ndarray:
+def _scalars(config: Path, tag: str) -> np.ndarray:
+    """The values the training run logged to TensorBoard under ``tag``."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = EventAccumulator(str(config.parent))
     events.Reload()
-    return np.array([e.value for e in events.Scalars("Train Loss")])
+    return np.array([e.value for e in events.Scalars(tag)])
+
+
+def _train_losses(config: Path) -> np.ndarray:
+    return _scalars(config, "Train Loss")
 
 
 def test_training_loss_falls(runs):
@@ -79,20 +85,19 @@ def test_eval_writes_metrics_and_deformation_beats_static(runs):
     assert dynamic["psnr"] > static["psnr"]
 
 
-def test_checkpoint_holds_the_whole_model_and_reloads_to_the_same_render(runs, pipeline):
-    from nerfstudio.utils.eval_utils import eval_setup
+def test_checkpoint_holds_the_whole_model_and_evaluates_as_the_trained_model_did(runs, pipeline):
+    """ns-eval, from the saved checkpoint, gives the metrics the training process computed on its last step's model
+    before saving: the checkpoint holds everything the renders depend on (Gaussians, MLP, training step)."""
+    config, results = runs["dynamic"]
+    in_training = _scalars(config, "Eval Images Metrics Dict (all images)/psnr")
+    assert len(in_training) == 1
+    assert abs(float(in_training[-1]) - results["psnr"]) < 1e-3
 
     pipeline, checkpoint = pipeline
     state = torch.load(checkpoint, map_location="cpu")["pipeline"]
     model_state = {k[len("_model."):]: v for k, v in state.items() if k.startswith("_model.")}
     assert any(k.startswith("deformation.") for k in model_state)
     pipeline.model.load_state_dict(model_state, strict=True)  # nerfstudio itself falls back to strict=False
-    _, again, _, _ = eval_setup(runs["dynamic"][0], test_mode="inference")
-    camera = pipeline.datamanager.eval_dataset.cameras[1:2]
-    with torch.no_grad():
-        first = pipeline.model.get_outputs_for_camera(camera)["rgb"]
-        second = again.model.get_outputs_for_camera(camera)["rgb"]
-    assert torch.allclose(first, second, atol=1e-6, rtol=0)
 
 
 def test_export_at_two_times_moves_the_gaussians_only(runs, tmp_path):
