@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import os
 from pathlib import Path
 from typing import Optional
@@ -38,14 +40,19 @@ def camera_set(w2c: np.ndarray, focal_px: float, cx: float, cy: float, width: in
 
 def write_colmap_model(folder: Path, cameras: CameraSet, image_names: list[str], obs: Observations,
                        obs_inlier: np.ndarray, points: np.ndarray, point_valid: np.ndarray,
-                       colours: Optional[np.ndarray] = None) -> Path:
-    """COLMAP model (cameras.bin, images.bin, points3D.bin) written atomically into ``folder``.
+                       colours: Optional[np.ndarray] = None) -> Optional[Path]:
+    """COLMAP model (cameras.bin, images.bin, points3D.bin) written atomically into ``folder``; None (with a
+    warning) where pycolmap is not installed (a bare GPU machine), since nothing else depends on it.
 
     One SIMPLE_RADIAL camera (PINHOLE when k1 is 0), one image per frame holding its 2D observations (COLMAP's pixel
     convention, centre of the top-left pixel at 0.5, is ours), one 3D point per valid structural point with its
     inlier observations as the track.
     """
-    import pycolmap
+    try:
+        import pycolmap
+    except ImportError:
+        logging.getLogger(__name__).warning("pycolmap is not installed: %s not written", folder)
+        return None
 
     k1 = float(cameras.extra.get("k1", 0.0))
     f, cx, cy = float(cameras.fx[0]), float(cameras.cx[0]), float(cameras.cy[0])

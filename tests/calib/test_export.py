@@ -1,0 +1,15 @@
+"""calib/export.py on a machine without pycolmap (the GPU machines): the COLMAP export is skipped, nothing else."""
+
+from __future__ import annotations
+
+import sys
+
+from sc4dgs_ns.calib.export import write_colmap_model
+
+
+def test_colmap_export_is_skipped_without_pycolmap(tmp_path, monkeypatch, caplog):
+    monkeypatch.setitem(sys.modules, "pycolmap", None)  # makes `import pycolmap` raise ImportError
+    folder = tmp_path / "sparse" / "0"
+    assert write_colmap_model(folder, None, [], None, None, None, None) is None
+    assert not folder.exists()
+    assert "pycolmap is not installed" in caplog.text
