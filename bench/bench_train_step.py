@@ -45,8 +45,9 @@ class StepBenchConfig:
     """Image height in pixels."""
     steps: int = 50
     """Timed steps per setting (after 10 warm-up steps)."""
-    settings: tuple[str, ...] = ("static", "fp32", "tf32", "bf16")
-    """static (no deformation), fp32, tf32 (TF32 matmuls), bf16 (MLP under bf16 autocast)."""
+    settings: tuple[str, ...] = ("static", "fp32", "tf32", "bf16", "bf16-compile")
+    """static (no deformation), fp32, tf32 (TF32 matmuls), bf16 (MLP under bf16 autocast), bf16-compile (and the MLP
+    compiled with torch.compile)."""
     append_results: bool = False
     """Append the table to bench/RESULTS.md."""
 
@@ -62,7 +63,7 @@ def _model(cfg: StepBenchConfig, setting: str):
     rgb = torch.randint(0, 255, (cfg.gaussians, 3), generator=g, dtype=torch.uint8)
     config = Sc4dgsModelConfig(
         use_deformation=setting != "static", deformation_warmup_steps=0, num_downscales=0, sh_degree=3,
-        deformation=DeformationConfig(mixed_precision=setting == "bf16"),
+        deformation=DeformationConfig(mixed_precision=setting.startswith("bf16"), compile=setting.endswith("compile")),
     )
     model = config.setup(scene_box=SceneBox(aabb=torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=100,
                          metadata={"points3D_xyz": xyz, "points3D_rgb": rgb}, device="cuda")
@@ -134,8 +135,8 @@ def _time_rasterizer(model, camera, cfg: StepBenchConfig) -> float:
 def bench_setting(cfg: StepBenchConfig, setting: str) -> dict:
     """One setting's training step as the trainer runs it: forward at a random time, splatfacto's loss, backward,
     every optimizer group's step and scheduler-free Adam update, with the model's step callback."""
-    torch.backends.cuda.matmul.allow_tf32 = setting in ("tf32", "bf16")
-    torch.backends.cudnn.allow_tf32 = setting in ("tf32", "bf16")
+    torch.backends.cuda.matmul.allow_tf32 = setting != "fp32"
+    torch.backends.cudnn.allow_tf32 = setting != "fp32"
     model = _model(cfg, setting)
     camera = _camera(cfg)
     optimizers = _optimizers(model, cfg.steps + 10)

@@ -10,7 +10,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 python3 -c "import numpy, torch, cv2; print('numpy', numpy.__version__, 'torch', torch.__version__, 'cv2', cv2.__version__)" | tee -a "$LOG"
 D=.gpu/data/davis-bmx-trees
 diag() {  # name, method, steps, extra args
-  timeout 330 python3 bench/diagnose_training.py --data /tmp/davis-$1 --method $2 \
+  timeout 280 python3 bench/diagnose_training.py --data /tmp/davis-$1 --method $2 \
     --steps $3 --log-every 250 --output /tmp/diag-$1.json --run-dir /tmp/runs-$1 --device cuda "${@:4}" \
     > "$OUT/diag-$1.log" 2>&1
 }
@@ -18,12 +18,12 @@ for n in default static smoke; do cp -r $D /tmp/davis-$n; done  # with its calib
 diag default sc4dgs 6000 &
 diag static sc4dgs 6000 --model-overrides use_deformation=False &
 diag smoke sc4dgs-cpu-smoke 2000 &
-timeout 300 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
+timeout 280 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
 tail -25 "$OUT/cuda_tests.log" >> "$LOG"
 wait
 for n in default static smoke; do echo "== $n"; grep -a "step=\|first non-finite\|Error\|error" "$OUT/diag-$n.log" | tail -30; done >> "$LOG"
-timeout 120 python3 bench/bench_train_step.py --steps 30 >> "$LOG" 2>&1
+timeout 170 python3 bench/bench_train_step.py --steps 30 >> "$LOG" 2>&1
 cfg=$(ls /tmp/runs-default/*/sc4dgs/*/config.yml 2>/dev/null | head -1)
-[ -n "$cfg" ] && timeout 120 ns-eval --load-config "$cfg" --output-path /tmp/eval-default.json >> "$LOG" 2>&1
+[ -n "$cfg" ] && timeout 60 ns-eval --load-config "$cfg" --output-path /tmp/eval-default.json >> "$LOG" 2>&1
 tar czf "$OUT/diag.tgz" /tmp/diag-*.json /tmp/eval-default.json 2>/dev/null
 echo done | tee -a "$LOG"

@@ -65,6 +65,9 @@ class DeformationConfig:
     exactly zero."""
     chunk_size: int = 0
     """Evaluate at most this many points per MLP call (bounds memory when deforming many points); 0 = all at once."""
+    compile: bool = False
+    """Compile the MLP with ``torch.compile`` on CUDA (dynamic shapes; the first steps spend a minute compiling);
+    ignored on CPU."""
 
 
 class DeformationField(nn.Module):
@@ -128,8 +131,13 @@ class DeformationField(nn.Module):
         chunk = self.config.chunk_size or max(1, encoded.shape[0])
         use_bf16 = self.config.mixed_precision and means.is_cuda
         precision = torch.autocast("cuda", dtype=torch.bfloat16) if use_bf16 else nullcontext()
+        mlp = self._mlp
+        if self.config.compile and means.is_cuda:
+            if getattr(self, "_compiled_mlp", None) is None:
+                self._compiled_mlp = torch.compile(self._mlp, dynamic=True)
+            mlp = self._compiled_mlp
         with precision:
-            outputs = [self._mlp(part) for part in encoded.split(chunk)]
+            outputs = [mlp(part) for part in encoded.split(chunk)]
         return tuple(torch.cat(parts).to(means.dtype) for parts in zip(*outputs))  # type: ignore[return-value]
 
 
