@@ -8,7 +8,7 @@ source bench/gpu_setup.sh > "$OUT/setup.log" 2>&1 || { tail -20 "$OUT/setup.log"
 tail -3 "$OUT/setup.log" | tee -a "$LOG"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 python3 -c "import numpy, torch, cv2; print('numpy', numpy.__version__, 'torch', torch.__version__, 'cv2', cv2.__version__)" | tee -a "$LOG"
-echo "ffmpeg: $(command -v ffmpeg || echo missing)"; python3 -c "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())" 2>&1 | tail -1 | tee -a "$LOG"
+{ echo "ffmpeg: $(command -v ffmpeg || echo missing)"; python3 -c "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())" 2>&1 | tail -1; } | tee -a "$LOG"
 D=.gpu/data/davis-bmx-trees
 diag() {  # name, method, steps, extra args
   timeout 280 python3 bench/diagnose_training.py --data /tmp/davis-$1 --method $2 \
