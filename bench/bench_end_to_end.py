@@ -67,6 +67,9 @@ class EndToEndConfig:
     """Scratch folder for scenes and runs (emptied per scene)."""
     append_results: bool = False
     """Append the table to bench/RESULTS.md."""
+    colmap_models: dict[str, Path] = field(default_factory=dict)
+    """Precomputed COLMAP models for the colmap variant, by scene label (e.g. orbit=/tmp/orbit_colmap/best): a machine
+    without pycolmap (the GPU machines) trains on cameras made elsewhere; scenes without one run pycolmap here."""
     extra_train_args: tuple[str, ...] = ()
     """More ns-train arguments for every variant (e.g. --pipeline.model.deformation.mixed-precision True)."""
 
@@ -204,12 +207,15 @@ def run_scene(name: str, cfg: EndToEndConfig) -> list[RunResult]:
                 _train_and_eval(res, cfg, cfg.method, scene, run_root,
                                 selfcal_args + ["--use-reference-cameras", "True", "--reference-cameras", str(gt)])
             elif variant == "colmap":
-                sparse = cfg.work_dir / f"{label}-colmap"
-                tic = time.perf_counter()
-                _run([sys.executable, str(ROOT / "bench" / "colmap_baseline.py"), "--data", str(scene),
-                      "--output", str(sparse)], run_root / f"{label}-colmap.log")
-                res.cameras_s = time.perf_counter() - tic
-                model = sparse / "sparse" / "0"
+                model = cfg.colmap_models.get(label)
+                if model is None:
+                    sys.path.insert(0, str(ROOT / "bench"))
+                    from colmap_baseline import run_colmap
+
+                    row = run_colmap(scene, cfg.work_dir)
+                    res.cameras_s = row["time_s"]
+                    res.calibration = {"registered": row["registered"], "frames": row["frames"]}
+                    model = cfg.work_dir / f"{scene.name}_colmap" / "best"
                 if gt:
                     res.camera_metrics = camera_metrics(read_cameras(model), read_cameras(gt)).to_dict()
                 _train_and_eval(res, cfg, cfg.method, scene, run_root,

@@ -11,15 +11,15 @@ python3 -c "import numpy, torch, cv2; print('numpy', numpy.__version__, 'torch',
 { echo "ffmpeg: $(command -v ffmpeg || echo missing)"; python3 -c "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())" 2>&1 | tail -1; } | tee -a "$LOG"
 D=.gpu/data/davis-bmx-trees
 diag() {  # name, method, steps, extra args
-  timeout 280 python3 bench/diagnose_training.py --data /tmp/davis-$1 --method $2 \
-    --steps $3 --log-every 250 --output /tmp/diag-$1.json --run-dir /tmp/runs-$1 --device cuda "${@:4}" \
+  timeout 230 python3 bench/diagnose_training.py --data /tmp/davis-$1 --method $2 \
+    --steps $3 --log-every 200 --output /tmp/diag-$1.json --run-dir /tmp/runs-$1 --device cuda "${@:4}" \
     > "$OUT/diag-$1.log" 2>&1
 }
 for n in default static smoke; do cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
-diag default sc4dgs 6000 &
-diag static sc4dgs 6000 --model-overrides use_deformation=False &
-diag smoke sc4dgs-cpu-smoke 2000 &
-timeout 280 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
+diag default sc4dgs 4000 &
+diag static sc4dgs 4000 --model-overrides use_deformation=False &
+diag smoke sc4dgs-cpu-smoke 1500 &
+timeout 230 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
 tail -25 "$OUT/cuda_tests.log" >> "$LOG"
 wait
 for n in default static smoke; do echo "== $n"; grep -a "step=\|first non-finite\|Error\|error" "$OUT/diag-$n.log" | tail -30; done >> "$LOG"
