@@ -51,7 +51,7 @@ class DiagnoseConfig:
     """Steps between checks that every parameter and the last means2d gradient are finite (the first failure is
     recorded in detail)."""
     model_overrides: dict[str, str] = field(default_factory=dict)
-    """Model config fields to override, e.g. cull_scale_thresh=2.0 (values are parsed as Python literals)."""
+    """Model config fields to override, e.g. `--model-overrides use_deformation False` (values are Python literals)."""
 
 
 def _health(model, eval_camera, eval_image: torch.Tensor, step: int) -> dict:

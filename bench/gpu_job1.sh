@@ -17,7 +17,7 @@ diag() {  # name, method, steps, extra args
 }
 for n in default static smoke; do cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
 diag default sc4dgs 4000 &
-diag static sc4dgs 4000 --model-overrides use_deformation=False &
+diag static sc4dgs 4000 --model-overrides use_deformation False &
 diag smoke sc4dgs-cpu-smoke 1500 &
 timeout 230 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
 tail -25 "$OUT/cuda_tests.log" >> "$LOG"
