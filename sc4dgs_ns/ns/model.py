@@ -38,6 +38,9 @@ class Sc4dgsModelConfig(SplatfactoModelConfig):
     (Deformable-3DGS uses 3000 for 40k-step runs; short clips need fewer)."""
     rasterizer_backend: Literal["auto", "gsplat", "torch"] = "auto"
     """Rasterizer: gsplat's CUDA kernels, the pure-torch reference (CPU), or auto (gsplat on CUDA tensors)."""
+    guard_nonfinite_gradients: bool = True
+    """Zero non-finite gradients where they enter the deformation MLP: the MLP is shared by every Gaussian, so one
+    NaN from a degenerate Gaussian in the rasterizer's backward would otherwise poison all of them in one step."""
 
 
 @contextmanager
@@ -53,6 +56,11 @@ def _offline_lpips() -> Iterator[None]:
         yield
     finally:
         lpip_module.LearnedPerceptualImagePatchSimilarity = original
+
+
+def _finite_gradient(grad: torch.Tensor) -> torch.Tensor:
+    """``grad`` with NaN and infinite entries set to 0."""
+    return torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
 
 
 class Sc4dgsModel(SplatfactoModel):
@@ -105,6 +113,10 @@ class Sc4dgsModel(SplatfactoModel):
         times = means.new_full((means.shape[0], 1), float(time))  # [N, 1]
         # As Deformable-3DGS, the MLP reads the canonical positions without moving them through its input.
         offsets = self.deformation(means.detach(), times)
+        if self.config.guard_nonfinite_gradients and torch.is_grad_enabled():
+            for offset in offsets:
+                if offset.requires_grad:
+                    offset.register_hook(_finite_gradient)
         means, quats, log_scales = deform_gaussians(means, params["quats"], params["scales"], *offsets)
         return {**params, "means": means, "quats": quats, "scales": log_scales}
 

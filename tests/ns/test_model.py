@@ -201,3 +201,18 @@ def test_cuda_forward_backward_at_480x270_and_splatfacto_parity(use_deformation)
             theirs = SplatfactoModel.get_outputs(model, camera)
         assert torch.allclose(ours["rgb"], theirs["rgb"], atol=1e-6)
         assert torch.allclose(ours["depth"], theirs["depth"], atol=1e-5)
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_one_nonfinite_gradient_cannot_poison_the_shared_mlp(guard):
+    model = _model(deformation_warmup_steps=0, guard_nonfinite_gradients=guard)
+    _perturb_mlp(model)
+    model.train()
+    gaussians = model._deformed(0.5)
+    loss = gaussians["means"].sum() + gaussians["scales"].sum()
+    gaussians["means"].register_hook(lambda g: torch.where(torch.arange(len(g))[:, None] == 3, torch.nan, g))
+    loss.backward()
+    grads = torch.cat([p.grad.reshape(-1) for p in model.deformation.parameters() if p.grad is not None])
+    assert torch.isfinite(grads).all() == guard
+    if guard:
+        assert grads.abs().sum() > 0  # the other Gaussians still train the MLP
