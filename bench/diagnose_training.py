@@ -133,8 +133,12 @@ def main(cfg: DiagnoseConfig) -> list[dict]:
     trainer_config.steps_per_eval_all_images = 10**9
     trainer_config.steps_per_save = cfg.steps
     trainer_config.save_only_latest_checkpoint = True
-    for name, value in cfg.model_overrides.items():
-        setattr(trainer_config.pipeline.model, name, ast.literal_eval(value))
+    for name, value in cfg.model_overrides.items():  # dotted names reach nested configs (deformation.width)
+        *parents, leaf = name.split(".")
+        target = trainer_config.pipeline.model
+        for parent in parents:
+            target = getattr(target, parent)
+        setattr(target, leaf, ast.literal_eval(value))
     trainer_config.set_timestamp()
     trainer_config.save_config()
     trainer = trainer_config.setup(local_rank=0, world_size=1)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# GPU session 1 (bare H100/H200, carry .whl and .gpu): set-up, CUDA tests, four diagnostic DAVIS trainings in
-# parallel (sc4dgs preset / without its non-finite gradient guard / without deformation / cpu-smoke preset on CUDA), then training-step throughput
+# GPU session 1 (bare H100/H200, carry .whl and .gpu): set-up, CUDA tests, five diagnostic DAVIS trainings in
+# parallel (sc4dgs preset / without its non-finite gradient guard / without deformation / cpu-smoke preset on CUDA / bf16 MLP), then training-step throughput
 # alone on the GPU and ns-eval of the preset run. Logs under $OUT (at most 8 files come back).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
@@ -15,15 +15,16 @@ diag() {  # name, method, steps, extra args
     --steps $3 --log-every 200 --output /tmp/diag-$1.json --run-dir /tmp/runs-$1 --device cuda "${@:4}" \
     > "$OUT/diag-$1.log" 2>&1
 }
-for n in default noguard static smoke; do cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
+for n in default noguard static smoke bf16; do cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
 diag default sc4dgs 4000 &
 diag noguard sc4dgs 4000 --model-overrides guard_nonfinite_gradients False &
 diag static sc4dgs 4000 --model-overrides use_deformation False &
 diag smoke sc4dgs-cpu-smoke 1500 &
+diag bf16 sc4dgs 4000 --model-overrides deformation.mixed_precision True &
 timeout 230 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG"
 tail -25 "$OUT/cuda_tests.log" >> "$LOG"
 wait
-for n in default noguard static smoke; do echo "== $n"; grep -a "step=\|first non-finite\|Error\|error" "$OUT/diag-$n.log" | tail -30; done >> "$LOG"
+for n in default noguard static smoke bf16; do echo "== $n"; grep -a "step=\|first non-finite\|Error\|error" "$OUT/diag-$n.log" | tail -30; done >> "$LOG"
 timeout 170 python3 bench/bench_train_step.py --steps 30 >> "$LOG" 2>&1
 cfg=$(ls /tmp/runs-default/*/sc4dgs/*/config.yml 2>/dev/null | head -1)
 [ -n "$cfg" ] && timeout 60 ns-eval --load-config "$cfg" --output-path /tmp/eval-default.json >> "$LOG" 2>&1
