@@ -4,8 +4,8 @@
 # alone on the GPU and ns-eval of the preset run. Logs under $OUT (at most 8 files come back).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
-source bench/gpu_setup.sh > "$OUT/setup.log" 2>&1 || { tail -20 "$OUT/setup.log"; exit 1; }
-tail -3 "$OUT/setup.log" | tee -a "$LOG"
+source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
+tail -3 /tmp/setup.log | tee -a "$LOG"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 python3 -c "import numpy, torch, cv2; print('numpy', numpy.__version__, 'torch', torch.__version__, 'cv2', cv2.__version__)" | tee -a "$LOG"
 { echo "ffmpeg: $(command -v ffmpeg || echo missing)"; python3 -c "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())" 2>&1 | tail -1; } | tee -a "$LOG"

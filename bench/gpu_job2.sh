@@ -4,7 +4,7 @@
 # comparisons (self-calibrated / GT / COLMAP cameras / splatfacto). Logs under $OUT (at most 8 files come back).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
-source bench/gpu_setup.sh > "$OUT/setup.log" 2>&1 || { tail -20 "$OUT/setup.log"; exit 1; }
+source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 W=/tmp/work; mkdir -p $W/davis $W/renders
 cp -r .gpu/data/davis-bmx-trees/images .gpu/data/davis-bmx-trees/masks $W/davis/   # no cache: timed from scratch
