@@ -59,6 +59,8 @@ class EndToEndConfig:
     """Synthetic scene width in pixels."""
     height: int = 270
     """Synthetic scene height in pixels."""
+    supersample: int = 3
+    """Rays per pixel along each axis when rendering the synthetic scenes (1 renders 9x faster than 3)."""
     iters: int = 3000
     """Training iterations per variant."""
     method: str = "sc4dgs"
@@ -135,7 +137,8 @@ def prepare_scene(name: str, cfg: EndToEndConfig) -> tuple[Path, Optional[Path]]
 
         scene = cfg.work_dir / f"{name}-{cfg.frames}f-{cfg.width}x{cfg.height}"
         if not (scene / "gt_transforms.json").exists():
-            generate_scene(SynthConfig(preset=name, width=cfg.width, height=cfg.height, num_frames=cfg.frames), scene)
+            generate_scene(SynthConfig(preset=name, width=cfg.width, height=cfg.height, num_frames=cfg.frames,
+                                       supersample=cfg.supersample), scene)
         return scene, scene / "gt_transforms.json"
     scene = Path(name)
     if not scene.exists():

@@ -27,7 +27,8 @@ def _bin(name: str) -> str:
 ENV = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
 
 CPU_PSNR_FLOOR_DB = 17.0
-"""sc4dgs-cpu-smoke, 300 steps at half resolution."""
+"""sc4dgs-cpu-smoke, 300 steps on the first 30 frames at a quarter of the resolution."""
+CPU_FRAMES = 30
 CUDA_PSNR_FLOOR_DB = 20.0
 """sc4dgs with a shortened schedule, 2000 steps."""
 CUDA_SCHEDULE = ["--max-num-iterations", "2000", "--pipeline.model.deformation-warmup-steps", "500",
@@ -55,9 +56,15 @@ def _train_and_eval(clip: Path, tmp_path: Path, method: str, extra: list[str], t
     return config, json.loads(output.read_text())["results"]
 
 
+@pytest.mark.slow
 def test_cpu_smoke_run_on_a_real_clip_draws_the_scene(shared_data, tmp_path):
-    _, results = _train_and_eval(shared_data / "davis-bmx-trees", tmp_path, "sc4dgs-cpu-smoke",
-                                 ["--pipeline.datamanager.camera-res-scale-factor", "0.5"], timeout=1500)
+    clip = tmp_path / "clip"  # the first frames, to keep the CPU run short
+    for folder in ("images", "masks"):
+        (clip / folder).mkdir(parents=True)
+        for path in sorted((shared_data / "davis-bmx-trees" / folder).iterdir())[:CPU_FRAMES]:
+            shutil.copy(path, clip / folder / path.name)
+    _, results = _train_and_eval(clip, tmp_path, "sc4dgs-cpu-smoke",
+                                 ["--pipeline.datamanager.camera-res-scale-factor", "0.25"], timeout=1500)
     print(f"DAVIS bmx-trees, sc4dgs-cpu-smoke on the CPU: held-out PSNR {results['psnr']:.2f} dB")
     assert results["psnr"] > CPU_PSNR_FLOOR_DB
 
