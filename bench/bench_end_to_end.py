@@ -225,7 +225,7 @@ def run_scene(name: str, cfg: EndToEndConfig) -> list[RunResult]:
                                 selfcal_args + ["--use-reference-cameras", "True", "--reference-cameras", str(model)])
             else:
                 raise InputError(f"--variants: unknown variant {variant!r} (selfcal, gt, colmap, static, nodeform)")
-        except (RuntimeError, InputError) as exc:
+        except (RuntimeError, InputError, ImportError) as exc:
             res.error = str(exc).splitlines()[0][:300]
             CONSOLE.print(f"[red]{label}/{variant}: {exc}")
         results.append(res)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU session 2 (H100/H200, carry .whl and .gpu): the DAVIS clip end to end with the sc4dgs preset (calibration from
 # scratch, 20k steps, ns-eval, fixed-camera and bullet-time renders) and, beside it, synthetic orbit/rotate
-# end-to-end comparisons (self-calibrated / GT / COLMAP cameras, splatfacto). Logs under $OUT (at most 8 files).
+# end-to-end comparisons (self-calibrated / GT / COLMAP cameras; nodeform = splatfacto-equivalent, parity-tested, since
+# splatfacto itself downloads LPIPS weights at construction and the machine is offline). Logs under $OUT (at most 8 files).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
@@ -28,7 +29,7 @@ davis() {
 }
 (davis; echo "davis rc $?" | tee -a "$LOG") &
 timeout 480 python3 bench/bench_end_to_end.py --scenes orbit rotate --frames 100 --width 320 --height 180 \
-  --supersample 1 --iters 4000 --variants selfcal gt colmap static --work-dir $W/e2e \
+  --supersample 1 --iters 4000 --variants selfcal gt colmap nodeform --work-dir $W/e2e \
   --colmap-models orbit .gpu/colmap/orbit > "$OUT/e2e.log" 2>&1
 echo "e2e rc $?" | tee -a "$LOG"
 wait
