@@ -11,7 +11,9 @@ How the offsets are applied (:func:`deform_gaussians`):
 * rotation: ``normalize(quats) + d_quats``, i.e. the delta is *added* to the unit canonical quaternion (w, x, y, z)
   and the sum is left for the rasterizer to normalise, as Deformable-3DGS does;
 * scale: ``log_scales + d_log_scales``, i.e. added in log space (Deformable-3DGS adds to the activated scale; adding in
-  log space keeps scales positive).
+  log space keeps scales positive). The MLP's log-scale output passes through ``b * tanh(x / b)`` with
+  ``b = max_log_scale_offset``, so a Gaussian grows or shrinks over time by at most a factor ``e^b``: unbounded, an
+  offset of 30 (seen on a GPU run of a real clip) makes a Gaussian cover the whole view and the run diverges.
 """
 
 from __future__ import annotations
@@ -65,6 +67,9 @@ class DeformationConfig:
     exactly zero."""
     chunk_size: int = 0
     """Evaluate at most this many points per MLP call (bounds memory when deforming many points); 0 = all at once."""
+    max_log_scale_offset: float = 1.0
+    """Bound b of the log-scale offset (``b * tanh(x / b)``): scales change over time by at most a factor e^b;
+    0 leaves it unbounded."""
     compile: bool = False
     """Compile the MLP with ``torch.compile`` on CUDA (dynamic shapes; the first steps spend a minute compiling);
     ignored on CPU."""
@@ -110,7 +115,11 @@ class DeformationField(nn.Module):
             h = F.relu(layer(h))
             if i in self.config.skips:
                 h = torch.cat([encoded.to(h.dtype), h], dim=-1)
-        return self.head_means(h), self.head_quats(h), self.head_log_scales(h)
+        d_log_scales = self.head_log_scales(h)
+        bound = self.config.max_log_scale_offset
+        if bound > 0:
+            d_log_scales = bound * torch.tanh(d_log_scales / bound)
+        return self.head_means(h), self.head_quats(h), d_log_scales
 
     def forward(self, means: Tensor, times: Tensor | float) -> tuple[Tensor, Tensor, Tensor]:
         """Offsets for canonical ``means`` [N, 3] at ``times`` ([N, 1], [N], a scalar tensor or a float in [0, 1]).

@@ -38,6 +38,10 @@ class Sc4dgsModelConfig(SplatfactoModelConfig):
     (Deformable-3DGS uses 3000 for 40k-step runs; short clips need fewer)."""
     rasterizer_backend: Literal["auto", "gsplat", "torch"] = "auto"
     """Rasterizer: gsplat's CUDA kernels, the pure-torch reference (CPU), or auto (gsplat on CUDA tensors)."""
+    deformation_l2_weight: float = 0.01
+    """Weight of the mean squared deformation offsets (position, rotation, log scale) in the loss: the smallest
+    deformation that explains the frames. Without it, offsets that leave the images unchanged (a Gaussian sliding
+    along its camera ray, which a rotating camera cannot see) drift without bound and the run diverges."""
     guard_nonfinite_gradients: bool = True
     """Zero non-finite gradients where they enter the deformation MLP: the MLP is shared by every Gaussian, so one
     NaN from a degenerate Gaussian in the rasterizer's backward would otherwise poison all of them in one step."""
@@ -113,12 +117,22 @@ class Sc4dgsModel(SplatfactoModel):
         times = means.new_full((means.shape[0], 1), float(time))  # [N, 1]
         # As Deformable-3DGS, the MLP reads the canonical positions without moving them through its input.
         offsets = self.deformation(means.detach(), times)
+        self._last_offsets = offsets if self.training else None
         if self.config.guard_nonfinite_gradients and torch.is_grad_enabled():
             for offset in offsets:
                 if offset.requires_grad:
                     offset.register_hook(_finite_gradient)
         means, quats, log_scales = deform_gaussians(means, params["quats"], params["scales"], *offsets)
         return {**params, "means": means, "quats": quats, "scales": log_scales}
+
+    def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, torch.Tensor]:
+        """splatfacto's losses plus ``deformation_l2`` (see ``deformation_l2_weight``) in training."""
+        loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
+        offsets = getattr(self, "_last_offsets", None)
+        if self.training and offsets is not None and self.config.deformation_l2_weight > 0:
+            loss_dict["deformation_l2"] = self.config.deformation_l2_weight * sum(
+                (offset.float() ** 2).sum(-1).mean() for offset in offsets)
+        return loss_dict
 
     @torch.no_grad()
     def deformed_gaussians(self, time: float) -> Dict[str, torch.Tensor]:

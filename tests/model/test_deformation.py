@@ -125,3 +125,15 @@ def test_bad_config_and_inputs_raise():
         field(torch.zeros(4, 3), torch.zeros(3))
     with pytest.raises(InputError, match="means"):
         field(torch.zeros(4, 2), 0.0)
+
+
+def test_log_scale_offsets_are_bounded():
+    field = DeformationField(DeformationConfig(depth=2, width=8, skips=(), max_log_scale_offset=0.5))
+    with torch.no_grad():
+        field.head_log_scales.bias.fill_(100.0)
+    _, _, d_log_scales = field(torch.zeros(4, 3), 0.5)
+    assert torch.all(d_log_scales <= 0.5) and torch.all(d_log_scales > 0.49)
+    unbounded = DeformationField(DeformationConfig(depth=2, width=8, skips=(), max_log_scale_offset=0.0))
+    with torch.no_grad():
+        unbounded.head_log_scales.bias.fill_(100.0)
+    assert torch.allclose(unbounded(torch.zeros(4, 3), 0.5)[2], torch.full((4, 3), 100.0))

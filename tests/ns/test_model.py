@@ -80,7 +80,7 @@ def _perturb_mlp(model: Sc4dgsModel) -> None:
     generator = torch.Generator().manual_seed(1)
     with torch.no_grad():
         for p in model.deformation.parameters():
-            p.add_(0.05 * torch.randn(p.shape, generator=generator))
+            p.add_(0.05 * torch.randn(p.shape, generator=generator).to(p.device))
 
 
 def test_rendering_follows_the_camera_time():
@@ -216,3 +216,17 @@ def test_one_nonfinite_gradient_cannot_poison_the_shared_mlp(guard):
     assert torch.isfinite(grads).all() == guard
     if guard:
         assert grads.abs().sum() > 0  # the other Gaussians still train the MLP
+
+
+def test_loss_holds_the_deformation_l2_in_training_only():
+    model = _model(deformation_warmup_steps=0)
+    _perturb_mlp(model)
+    outputs = _train_step(model, step=1, time=0.5)
+    losses = model.get_loss_dict(outputs, {"image": torch.full((HEIGHT, WIDTH, 3), 0.5)})
+    d_means, d_quats, d_scales = model._last_offsets
+    expected = 0.01 * sum((d ** 2).sum(-1).mean() for d in (d_means, d_quats, d_scales))
+    assert torch.allclose(losses["deformation_l2"], expected) and expected > 0
+    model.eval()
+    with torch.no_grad():
+        outputs = model.get_outputs(_camera(0.5))
+    assert "deformation_l2" not in model.get_loss_dict(outputs, {"image": torch.full((HEIGHT, WIDTH, 3), 0.5)})

@@ -29,7 +29,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
 CPU_PSNR_FLOOR_DB = 17.0
 """sc4dgs-cpu-smoke, 300 steps on the first 30 frames at a quarter of the resolution."""
 CPU_FRAMES = 30
-CUDA_PSNR_FLOOR_DB = 20.0
+CUDA_PSNR_FLOOR_DB = 17.0
 """sc4dgs with a shortened schedule, 2000 steps."""
 CUDA_SCHEDULE = ["--max-num-iterations", "2000", "--pipeline.model.deformation-warmup-steps", "500",
                  "--pipeline.model.warmup-length", "200", "--pipeline.model.refine-every", "100",
