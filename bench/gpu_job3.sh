@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # GPU session 3 (H100/H200, carry .whl and .gpu), after the fix of the deformation's divergence (bounded log-scale
-# offsets, the minimal-deformation loss): the CUDA tests, a diagnostic DAVIS run past the opacity reset, and the DAVIS
+# offsets, the minimal-deformation loss): the CUDA tests and, beside them, the DAVIS
 # clip end to end with the sc4dgs preset (calibration from scratch, 20k steps, ns-eval, fixed-camera and bullet-time
 # renders), all at once. Logs under $OUT (at most 8 files).
 export PYTHONUNBUFFERED=1
@@ -8,15 +8,12 @@ LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 D=.gpu/data/davis-bmx-trees W=/tmp/job3
-rm -rf $W; mkdir -p $W/davis $W/renders; cp -r $D /tmp/davis-fixed
+rm -rf $W; mkdir -p $W/davis $W/renders
 cp -r $D/images $D/masks $W/davis/   # no calibration cache: timed from scratch
-(timeout 250 python3 bench/diagnose_training.py --data /tmp/davis-fixed --method sc4dgs --steps 4000 \
-   --log-every 250 --output /tmp/diag-fixed.json --run-dir /tmp/runs-fixed --device cuda > "$OUT/diag-fixed.log" 2>&1
- tar czf "$OUT/diag.tgz" /tmp/diag-fixed*.json) &
-(timeout 330 bash bench/gpu_tests.sh -x > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG") &
+(timeout 300 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG") &
 davis() {
   local t0=$(date +%s) cfg=$W/runs/davis/sc4dgs/run/config.yml
-  timeout 470 ns-train sc4dgs --data $W/davis --output-dir $W/runs --experiment-name davis --timestamp run \
+  timeout 420 ns-train sc4dgs --data $W/davis --output-dir $W/runs --experiment-name davis --timestamp run \
     --vis tensorboard --steps-per-eval-all-images 1000000 --viewer.quit-on-train-completion True \
     > "$OUT/davis-train.log" 2>&1 || return 1
   local t1=$(date +%s)
@@ -27,7 +24,7 @@ davis() {
   for kind in fixed bullet-time; do
     sc4dgs-camera-path --load-config $cfg --output-path $W/$kind.json --kind $kind --num-frames 40 --time 0.5 \
       >> $W/render.log 2>&1
-    timeout 30 ns-render camera-path --load-config $cfg --camera-path-filename $W/$kind.json \
+    timeout 25 ns-render camera-path --load-config $cfg --camera-path-filename $W/$kind.json \
       --output-path $W/renders/$kind --output-format images >> $W/render.log 2>&1
   done
   tar czf "$OUT/davis.tgz" -C $W renders davis-eval.json davis-eval.log render.log
