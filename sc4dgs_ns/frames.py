@@ -2,8 +2,9 @@
 
 Layouts, detected from the path given:
 
-* **image folder**: ``<scene>/images/`` (png/jpg/jpeg, ordered by file name) and optional ``<scene>/masks/``
-  (png with the same stems, non-zero = moving). A folder that directly holds the images works too.
+* **image folder**: ``<scene>/images/`` (png/jpg/jpeg, in natural name order: ``frame_2`` before ``frame_10``) and
+  optional ``<scene>/masks/`` (png with the same stems, non-zero = moving). A folder that directly holds the images
+  works too.
 * **video**: a video file (mp4/mov/avi/mkv), or a folder holding exactly one, with optional ``masks/`` beside it
   (matched to the frames in name order). Frames are decoded once into ``<cache_dir>/frames/`` (default
   ``<scene>/sc4dgs/frames/``) so that every frame has an image file.
@@ -13,19 +14,26 @@ Layouts, detected from the path given:
   (``time_id`` or ``warp_id`` per id, normalised to [0, 1]), ``camera/<id>.json`` reference cameras and optional
   ``mask(s)/<scale>x/``.
 
+Every frame is decoded once, fully, with PIL (the decoder nerfstudio's training loader uses); a truncated or corrupt
+file is refused. Frames that the training loader would read differently (16-bit grey, palette, alpha, CMYK, ...) are
+converted once to 8-bit RGB PNGs in ``<cache_dir>/frames/`` and those files are the frames' ``image_paths``, so the
+calibration and the training see the same pixels. A folder that could be read two ways (frames and a video, ...) is
+refused, and so is an output folder given as the input or as the input's own folder.
+
 Bad input raises :class:`~sc4dgs_ns.errors.InputError` naming the file.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import cv2
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageFile, UnidentifiedImageError
 
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import normalised_times
@@ -36,6 +44,10 @@ VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv")
 MIN_FRAMES = 3
 OUTPUT_DIR_NAME = "sc4dgs"
 REFERENCE_CAMERAS_FILE = "gt_transforms.json"
+OUTPUT_MARKERS = ("calibration.json", "tracks.npz")
+"""Files only an sc4dgs output folder holds: such a folder is never read as a scene."""
+EXACT_MODES = ("RGB", "L")
+"""PIL modes whose pixels nerfstudio's loader (``np.array(Image.open(f), dtype=uint8)``) reads as we do."""
 
 
 @dataclass
@@ -78,39 +90,79 @@ def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Opt
 
     Args:
         data: scene folder, video file, DAVIS root or sequence folder, or nerfies-style dataset folder.
-        cache_dir: where decoded video frames go (``<cache_dir>/frames/``); default ``<scene>/sc4dgs/``.
+        cache_dir: the output folder, where decoded video frames and converted images go (``<cache_dir>/frames/``);
+            default ``<scene>/sc4dgs/``. It may not be the input folder itself.
         nerfies_scale: which ``rgb/<scale>x/`` folder to read; default the highest resolution present.
     """
     data = Path(data)
     if not data.exists():
         raise InputError(f"{data}: not found; give a scene folder (images/), a video file, or a DAVIS/nerfies folder")
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_output_dir(data)
     if data.is_file():
         if data.suffix.lower() in VIDEO_EXTENSIONS:
+            _check_output_apart(cache_dir, data.parent)
             return _load_video(data, data.parent / "masks", cache_dir)
         raise InputError(f"{data}: not a video ({', '.join(VIDEO_EXTENSIONS)}); give a video file or a scene folder")
-    if (data / "images").is_dir():
-        return _load_image_folder(data, data / "images", data / "masks")
-    if (data / "dataset.json").is_file() or (data / "rgb").is_dir():
-        return _load_nerfies(data, nerfies_scale)
-    if (data / "JPEGImages").is_dir():
-        return _load_davis_root(data)
+    markers = [m for m in OUTPUT_MARKERS if (data / m).is_file()]
+    if markers:
+        raise InputError(f"{data}: an sc4dgs output folder (holds {markers[0]}), not a scene; give the scene folder "
+                         "the outputs were made from")
+    _check_output_apart(cache_dir, data)
     if data.parent.parent.name == "JPEGImages":
         davis_root = data.parent.parent.parent
-        return _load_image_folder(data, data, davis_root / "Annotations" / data.parent.name / data.name)
+        return _load_image_folder(data, data, davis_root / "Annotations" / data.parent.name / data.name, cache_dir)
     videos = sorted(p for p in data.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
     if len(videos) > 1:
         raise InputError(f"{data}: holds {len(videos)} videos ({videos[0].name}, {videos[1].name}, ...); "
                          "give one video file as --data")
+    flat_images = _image_files(data)
+    readings = {
+        "images": (data / "images").is_dir(),
+        "nerfies": (data / "dataset.json").is_file() or (data / "rgb").is_dir(),
+        "davis": (data / "JPEGImages").is_dir(),
+        "video": bool(videos),
+        "flat": len(flat_images) >= MIN_FRAMES,
+    }
+    found = [k for k, v in readings.items() if v]
+    if len(found) > 1:
+        described = {"images": f"the frames in {data / 'images'}", "nerfies": "a nerfies dataset (dataset.json, rgb/)",
+                     "davis": "a DAVIS dataset (JPEGImages/)", "video": f"the video {videos[0] if videos else ''}",
+                     "flat": f"the {len(flat_images)} images in {data}"}
+        raise InputError(f"{data}: ambiguous, it could be read as {described[found[0]]} or as {described[found[1]]}; "
+                         f"give the one you mean as --data (a video file directly) or move the other away")
+    if readings["images"]:
+        _check_output_apart(cache_dir, data / "images")
+        return _load_image_folder(data, data / "images", data / "masks", cache_dir)
+    if readings["nerfies"]:
+        return _load_nerfies(data, nerfies_scale, cache_dir)
+    if readings["davis"]:
+        return _load_davis_root(data, cache_dir)
     if videos:
         return _load_video(videos[0], data / "masks", cache_dir)
-    if _image_files(data):
-        return _load_image_folder(data, data, data / "masks")
+    if flat_images:
+        return _load_image_folder(data, data, data / "masks", cache_dir)
     raise InputError(f"{data}: no images/ folder, video, DAVIS or nerfies layout found; "
                      "put the frames in images/ (png/jpg)")
 
 
+def _check_output_apart(output_dir: Path, input_dir: Path) -> None:
+    """Refuse an output folder that is an input folder: our outputs would be read as frames by the next run."""
+    if output_dir.resolve() == input_dir.resolve():
+        raise InputError(f"--output {output_dir}: is the input folder {input_dir}; outputs there would be read as "
+                         f"input next time; give another folder (default {input_dir / OUTPUT_DIR_NAME})")
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key putting ``frame_2`` before ``frame_10`` (digit runs compare as numbers, the rest case-folded)."""
+    parts = re.split(r"(\d+)", name)
+    return tuple(int(t) if i % 2 else t.casefold() for i, t in enumerate(parts)), name
+
+
 def _image_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+    """The image files of ``folder`` in natural name order (hidden files, e.g. our temporary ones, skipped)."""
+    files = [p for p in folder.iterdir()
+             if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.startswith(".")]
+    return sorted(files, key=lambda p: natural_key(p.name))
 
 
 def _listed_images(folder: Path) -> list[Path]:
@@ -122,12 +174,34 @@ def _listed_images(folder: Path) -> list[Path]:
     return files
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    """One image file -> ``[H, W, 3]`` uint8 RGB (grey and 16-bit images are converted)."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InputError(f"{path}: unreadable or corrupt image; replace or remove it")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+def decode_image(path: Path) -> tuple[np.ndarray, bool]:
+    """One image file -> (``[H, W, 3]`` uint8 RGB, whether nerfstudio's loader reads these very pixels from it).
+
+    Decoded fully with PIL, truncation being an error (``ImageFile.LOAD_TRUNCATED_IMAGES`` off); 16-bit grey is
+    scaled to 8 bits (``round(v / 257)``), palette / alpha / CMYK images are converted to RGB (alpha dropped).
+    """
+    previous = ImageFile.LOAD_TRUNCATED_IMAGES
+    ImageFile.LOAD_TRUNCATED_IMAGES = False
+    try:
+        with Image.open(path) as img:
+            img.load()
+            mode = img.mode
+            if mode in EXACT_MODES:
+                pixels = np.asarray(img)
+            elif mode.startswith("I;16") or mode == "I":
+                wide = np.asarray(img).astype(np.float64)  # [H, W] 16-bit levels
+                pixels = np.clip(np.rint(wide / 257.0), 0, 255).astype(np.uint8)
+            elif mode == "F":
+                raise InputError(f"{path}: floating-point image; convert the frames to 8-bit PNG or JPEG")
+            else:
+                pixels = np.asarray(img.convert("RGB"))
+    except (OSError, SyntaxError, UnidentifiedImageError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable, truncated or corrupt image ({exc}); replace or remove it") from None
+    finally:
+        ImageFile.LOAD_TRUNCATED_IMAGES = previous
+    if pixels.ndim == 2:
+        pixels = np.repeat(pixels[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(pixels, dtype=np.uint8), mode in EXACT_MODES
 
 
 def read_mask(path: Path) -> np.ndarray:
@@ -143,17 +217,38 @@ def read_mask(path: Path) -> np.ndarray:
     return index.reshape(index.shape[0], index.shape[1], -1).any(axis=-1)
 
 
-def _stack_images(paths: list[Path]) -> np.ndarray:
-    first = read_rgb(paths[0])
+def _stack_images(paths: list[Path]) -> tuple[np.ndarray, bool]:
+    """Decode ``paths`` -> (``[N, H, W, 3]`` uint8, whether every file reads the same in nerfstudio's loader)."""
+    first, exact = decode_image(paths[0])
     rgb = np.empty((len(paths), *first.shape), dtype=np.uint8)  # [N, H, W, 3]
     rgb[0] = first
     for i, path in enumerate(paths[1:], start=1):
-        img = read_rgb(path)
+        img, img_exact = decode_image(path)
         if img.shape != first.shape:
             raise InputError(f"{path}: size {img.shape[1]}x{img.shape[0]} differs from {paths[0].name} "
                              f"({first.shape[1]}x{first.shape[0]}); all frames must have one size")
         rgb[i] = img
-    return rgb
+        exact = exact and img_exact
+    return rgb, exact
+
+
+def _normalised_frames(paths: list[Path], rgb: np.ndarray, exact: bool, cache_dir: Path) -> list[Path]:
+    """The files training should read: ``paths`` themselves when nerfstudio decodes them as ``rgb`` [N, H, W, 3],
+    else 8-bit RGB PNG copies written once into ``<cache_dir>/frames/`` (reused while the sources are unchanged)."""
+    if exact:
+        return list(paths)
+    frames_dir = cache_dir / "frames"
+    manifest = {"converted": [[str(p.resolve()), p.stat().st_size, p.stat().st_mtime_ns] for p in paths]}
+    out = [frames_dir / f"{p.stem}.png" for p in paths]
+    if _cache_manifest_matches(frames_dir / "source.json", manifest, len(paths)):
+        return out
+    with atomic_dir(frames_dir) as tmp:
+        for path, img in zip(out, rgb):
+            if not cv2.imwrite(str(tmp / path.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise InputError(f"{frames_dir}: cannot write converted frame {path.name}; check the disk space and "
+                                 "permissions, or give --output elsewhere")
+        write_json_atomic(tmp / "source.json", {**manifest, "count": len(paths)})
+    return out
 
 
 def _check_count(paths: list[Path], source: Path) -> None:
@@ -176,6 +271,7 @@ def _masks_by_stem(mask_dir: Path, names: list[str]) -> Optional[list[Path]]:
     """Mask files for frame ``names`` in ``mask_dir`` (None if the folder is absent); every frame needs one."""
     if not mask_dir.is_dir():
         return None
+    _refuse_lossy_masks(mask_dir)
     available = {p.stem: p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() == ".png"}
     extra = sorted(set(available) - set(names))
     if extra:
@@ -188,23 +284,36 @@ def _masks_by_stem(mask_dir: Path, names: list[str]) -> Optional[list[Path]]:
     return [available[name] for name in names]
 
 
+def _refuse_lossy_masks(mask_dir: Path) -> None:
+    """Masks must be PNG: JPEG artefacts turn the still background around the mask edges into "moving" pixels."""
+    lossy = sorted((p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+                    and p.suffix.lower() != ".png"), key=lambda p: natural_key(p.name))
+    if lossy:
+        raise InputError(f"{lossy[0]}: masks must be PNG (JPEG artefacts mark still pixels as moving); "
+                         f"save the {len(lossy)} mask(s) of {mask_dir} as .png")
+
+
 def _reference_cameras(folder: Path) -> Optional[Path]:
     path = folder / REFERENCE_CAMERAS_FILE
     return path if path.is_file() else None
 
 
-def _load_image_folder(scene: Path, image_dir: Path, mask_dir: Path) -> Frames:
+def _load_image_folder(scene: Path, image_dir: Path, mask_dir: Path, cache_dir: Path) -> Frames:
     paths = _listed_images(image_dir)
     _check_count(paths, image_dir)
-    rgb = _stack_images(paths)
     names = [p.stem for p in paths]
+    if len(set(names)) != len(names):
+        twice = next(n for n in names if names.count(n) > 1)
+        raise InputError(f"{image_dir}: two frames named '{twice}' (e.g. .png and .jpg); keep one file per frame")
     mask_paths = _masks_by_stem(mask_dir, names)
+    rgb, exact = _stack_images(paths)
     masks = None if mask_paths is None else _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2])
-    return Frames(rgb=rgb, masks=masks, times=normalised_times(len(paths)), names=names, image_paths=paths,
-                  source=scene, reference_cameras=_reference_cameras(scene))
+    return Frames(rgb=rgb, masks=masks, times=normalised_times(len(paths)), names=names,
+                  image_paths=_normalised_frames(paths, rgb, exact, cache_dir), source=scene,
+                  reference_cameras=_reference_cameras(scene))
 
 
-def _load_davis_root(root: Path) -> Frames:
+def _load_davis_root(root: Path, cache_dir: Path) -> Frames:
     jpeg_root = root / "JPEGImages"
     resolutions = sorted(p for p in jpeg_root.iterdir() if p.is_dir())
     if not resolutions:
@@ -217,18 +326,17 @@ def _load_davis_root(root: Path) -> Frames:
         raise InputError(f"{res_dir}: {len(sequences)} sequences ({found}); give one sequence folder as --data, "
                          f"e.g. {res_dir / 'SEQUENCE'}")
     seq = sequences[0]
-    frames = _load_image_folder(seq, seq, root / "Annotations" / res_dir.name / seq.name)
+    frames = _load_image_folder(seq, seq, root / "Annotations" / res_dir.name / seq.name, cache_dir)
     frames.source = root
     frames.reference_cameras = _reference_cameras(root)
     return frames
 
 
-def _load_video(video: Path, mask_dir: Path, cache_dir: Optional[Path]) -> Frames:
-    frames_dir = (Path(cache_dir) if cache_dir is not None else video.parent / OUTPUT_DIR_NAME) / "frames"
+def _load_video(video: Path, mask_dir: Path, cache_dir: Path) -> Frames:
+    frames_dir = cache_dir / "frames"
     stat = video.stat()
     manifest = {"video": str(video.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
-    manifest_path = frames_dir / "source.json"
-    if not _video_cache_valid(manifest_path, manifest):
+    if not _cache_manifest_matches(frames_dir / "source.json", manifest):
         rgb_list = _decode_video(video)
         with atomic_dir(frames_dir) as tmp:
             for i, img in enumerate(rgb_list):
@@ -238,10 +346,12 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Optional[Path]) -> Frame
             write_json_atomic(tmp / "source.json", {**manifest, "count": len(rgb_list)})
     paths = _listed_images(frames_dir)
     _check_count(paths, video)
-    rgb = _stack_images(paths)
+    rgb, _ = _stack_images(paths)  # our own 8-bit RGB PNGs
     masks = None
     if mask_dir.is_dir():
-        mask_paths = sorted(p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() == ".png")
+        _refuse_lossy_masks(mask_dir)
+        mask_paths = sorted((p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() == ".png"),
+                            key=lambda p: natural_key(p.name))
         if len(mask_paths) != len(paths):
             extra = len(mask_paths) > len(paths)
             first_bad = mask_paths[len(paths)] if extra else mask_dir / f"{len(mask_paths):05d}.png"
@@ -252,14 +362,16 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Optional[Path]) -> Frame
                   image_paths=paths, source=video, reference_cameras=_reference_cameras(video.parent))
 
 
-def _video_cache_valid(manifest_path: Path, manifest: dict) -> bool:
-    """Whether the decoded frames beside ``manifest_path`` come from this very video and are all there."""
+def _cache_manifest_matches(manifest_path: Path, manifest: dict, count: Optional[int] = None) -> bool:
+    """Whether the frames beside ``manifest_path`` come from the very sources ``manifest`` describes and are all
+    there (``count`` of them when given)."""
     try:
         stored = json.loads(manifest_path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
         return False
-    count = stored.pop("count", None) if isinstance(stored, dict) else None
-    return stored == manifest and count == len(_image_files(manifest_path.parent))
+    stored_count = stored.pop("count", None) if isinstance(stored, dict) else None
+    present = len(_image_files(manifest_path.parent))
+    return stored == manifest and stored_count == present and (count is None or count == present)
 
 
 def _decode_video(video: Path) -> list[np.ndarray]:
@@ -278,7 +390,7 @@ def _decode_video(video: Path) -> list[np.ndarray]:
     return frames
 
 
-def _load_nerfies(root: Path, scale: Optional[int]) -> Frames:
+def _load_nerfies(root: Path, scale: Optional[int], cache_dir: Path) -> Frames:
     rgb_root = root / "rgb"
     scales = {}
     if rgb_root.is_dir():
@@ -314,7 +426,7 @@ def _load_nerfies(root: Path, scale: Optional[int]) -> Frames:
         ids, raw_times = [ids[k] for k in order], raw_times[order]
     paths = [available[i] for i in ids]
     _check_count(paths, image_dir)
-    rgb = _stack_images(paths)
+    rgb, exact = _stack_images(paths)
     span = raw_times.max() - raw_times.min()
     times = ((raw_times - raw_times.min()) / span).astype(np.float32) if span > 0 else normalised_times(len(ids))
     masks = None
@@ -323,7 +435,8 @@ def _load_nerfies(root: Path, scale: Optional[int]) -> Frames:
             masks = _stack_masks(_masks_by_stem(mask_dir, ids), rgb.shape[1], rgb.shape[2])
             break
     camera_dir = root / "camera"
-    return Frames(rgb=rgb, masks=masks, times=times, names=ids, image_paths=paths, source=root,
+    return Frames(rgb=rgb, masks=masks, times=times, names=ids,
+                  image_paths=_normalised_frames(paths, rgb, exact, cache_dir), source=root,
                   reference_cameras=camera_dir if camera_dir.is_dir() else _reference_cameras(root))
 
 
