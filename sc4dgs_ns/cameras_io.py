@@ -16,6 +16,9 @@ from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import opencv_w2c_to_opengl_c2w, opengl_c2w_to_opencv_w2c
 from sc4dgs_ns.io_utils import write_json_atomic
 
+ROTATION_TOLERANCE = 1e-3
+"""Largest entry of ``R^T R - I`` accepted for a camera rotation read from a file."""
+
 
 @dataclass
 class CameraSet:
@@ -71,33 +74,56 @@ def read_transforms_json(path: str | Path) -> CameraSet:
         frames = data["frames"]
     except FileNotFoundError:
         raise InputError(f"{path}: file not found; give a nerfstudio transforms.json") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
         raise InputError(f"{path}: not a nerfstudio transforms.json ({exc}); it needs a 'frames' list") from None
-    if not frames:
-        raise InputError(f"{path}: 'frames' is empty")
+    if not isinstance(frames, list) or not frames or not all(isinstance(f, dict) for f in frames):
+        raise InputError(f"{path}: 'frames' must be a non-empty list of frame objects")
     n = len(frames)
 
     def per_frame(key: str) -> np.ndarray:
         try:
-            return np.array([float(f.get(key, data.get(key))) for f in frames])
+            values = np.array([float(f.get(key, data.get(key))) for f in frames])
         except TypeError:
             raise InputError(f"{path}: intrinsic '{key}' missing (top level or per frame)") from None
+        except ValueError:
+            raise InputError(f"{path}: intrinsic '{key}' is not a number") from None
+        if not np.isfinite(values).all() or (key.startswith("fl_") and (values <= 0).any()):
+            raise InputError(f"{path}: intrinsic '{key}' must be a finite{' positive' if key.startswith('fl_') else ''}"
+                             f" number (got {values[~np.isfinite(values) | (values <= 0)][0]:g})")
+        return values
 
     try:
         c2w = np.array([f["transform_matrix"] for f in frames], dtype=np.float64)
     except KeyError:
         raise InputError(f"{path}: a frame has no 'transform_matrix'") from None
+    except (ValueError, TypeError):
+        raise InputError(f"{path}: every transform_matrix must be a 4x4 (or 3x4) list of numbers") from None
     if c2w.shape == (n, 3, 4):
         c2w = np.concatenate([c2w, np.tile([[[0, 0, 0, 1.0]]], (n, 1, 1))], axis=1)
     if c2w.shape != (n, 4, 4):
         raise InputError(f"{path}: transform_matrix must be 4x4 (got shape {c2w.shape[1:]})")
+    if not np.isfinite(c2w).all():
+        bad = int(np.flatnonzero(~np.isfinite(c2w).all(axis=(1, 2)))[0])
+        raise InputError(f"{path}: frame {bad}: transform_matrix holds NaN or infinite values")
+    rotation = c2w[:, :3, :3]
+    off = np.abs(np.swapaxes(rotation, 1, 2) @ rotation - np.eye(3)).max(axis=(1, 2))  # [N]
+    if (off > ROTATION_TOLERANCE).any() or (np.linalg.det(rotation) <= 0).any():
+        bad = int(np.flatnonzero((off > ROTATION_TOLERANCE) | (np.linalg.det(rotation) <= 0))[0])
+        raise InputError(f"{path}: frame {bad}: the transform_matrix rotation is not a rotation (orthonormal, "
+                         "determinant 1); give camera-to-world poses")
     if all("time" in f for f in frames):
-        times = np.array([float(f["time"]) for f in frames])
+        try:
+            times = np.array([float(f["time"]) for f in frames])
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: every 'time' must be a number in [0, 1]") from None
     else:
         times = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
     known = {"frames", "camera_model", "w", "h", "fl_x", "fl_y", "cx", "cy"}
-    width = int(data.get("w", frames[0].get("w", 0)))
-    height = int(data.get("h", frames[0].get("h", 0)))
+    try:
+        width = int(data.get("w", frames[0].get("w", 0)))
+        height = int(data.get("h", frames[0].get("h", 0)))
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: 'w' and 'h' must be integers (pixels)") from None
     return CameraSet(
         w2c=opengl_c2w_to_opencv_w2c(c2w), fx=per_frame("fl_x"), fy=per_frame("fl_y"),
         cx=per_frame("cx") if ("cx" in data or "cx" in frames[0]) else np.full(n, width / 2),

@@ -5,10 +5,12 @@ fields become the CLI help (``--config.solver.*``, ``--config.paper.*``, ``--con
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
+from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig  # noqa: F401  (re-exported)
 
 CALIBRATION_FILE = "calibration.json"
@@ -17,7 +19,21 @@ COLMAP_DIR = "sparse/0"
 PLY_FILE = "structural_points.ply"
 POINTS_FILE = "structural_points.npz"
 TRAJECTORY_FILE = "trajectory.png"
-CACHE_VERSION = 1
+CACHE_VERSION = 2
+LOSSES = ("huber", "cauchy", "l2")
+
+
+def check_settings(prefix: str, checks: list[tuple[bool, str, str]], values: object) -> None:
+    """Raise :class:`InputError` for the first failed ``(ok, field, requirement)`` check, naming the option as the
+    command line spells it (``prefix`` + field with hyphens) and the value given."""
+    for ok, name, requirement in checks:
+        if not ok:
+            value = getattr(values, name)
+            raise InputError(f"{prefix}{name.replace('_', '-')} {value!r}: {requirement}")
+
+
+def _finite(*values: float) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 
 @dataclass
@@ -32,6 +48,20 @@ class IncrementalOptions:
     ba_growth: float = 1.25  # global bundle adjustment whenever the registered count grew by this factor
     ba_iterations: int = 15
     seed: int = 0
+
+    def validate(self, prefix: str = "--config.solver.incremental.") -> None:
+        """Raise :class:`InputError` naming the first setting that cannot work."""
+        check_settings(prefix, [
+            (self.min_common >= 5, "min_common", "must be >= 5 (a relative pose needs 5 points)"),
+            (_finite(self.target_angle_deg) and self.target_angle_deg > 0, "target_angle_deg", "must be > 0"),
+            (_finite(self.min_triangulation_angle_deg) and self.min_triangulation_angle_deg >= 0,
+             "min_triangulation_angle_deg", "must be >= 0"),
+            (_finite(self.pnp_threshold_px) and self.pnp_threshold_px > 0, "pnp_threshold_px", "must be > 0"),
+            (_finite(self.max_reprojection_px) and self.max_reprojection_px > 0, "max_reprojection_px",
+             "must be > 0"),
+            (_finite(self.ba_growth) and self.ba_growth > 1, "ba_growth", "must be > 1"),
+            (self.ba_iterations >= 1, "ba_iterations", "must be >= 1"),
+        ], self)
 
 
 @dataclass
@@ -74,6 +104,34 @@ class SolverConfig:
     incremental: IncrementalOptions = field(default_factory=IncrementalOptions)
     """Incremental registration settings."""
 
+    def validate(self, prefix: str = "--config.solver.") -> None:
+        """Raise :class:`InputError` naming the first setting that cannot work."""
+        factors = tuple(self.focal_factors)
+        check_settings(prefix, [
+            (len(factors) >= 1 and _finite(*factors) and all(f > 0 for f in factors), "focal_factors",
+             "give at least one factor > 0 (e.g. 0.6 1.2 2.4): without one the focal is not searched"),
+            (_finite(self.focal_agreement) and self.focal_agreement > 0, "focal_agreement", "must be > 0"),
+            (_finite(self.static_motion_px) and self.static_motion_px >= 0, "static_motion_px", "must be >= 0"),
+            (_finite(self.static_focal_factor) and self.static_focal_factor > 0, "static_focal_factor",
+             "must be > 0"),
+            (_finite(self.rotation_inlier_ratio) and 0 < self.rotation_inlier_ratio <= 1, "rotation_inlier_ratio",
+             "must be in (0, 1]"),
+            (_finite(self.homography_threshold_px) and self.homography_threshold_px > 0, "homography_threshold_px",
+             "must be > 0"),
+            (_finite(self.min_parallax_deg) and self.min_parallax_deg >= 0, "min_parallax_deg", "must be >= 0"),
+            (_finite(self.rotation_translation_prior) and self.rotation_translation_prior >= 0,
+             "rotation_translation_prior", "must be >= 0"),
+            (_finite(self.outlier_px) and self.outlier_px > 0, "outlier_px", "must be > 0"),
+            (self.loss in LOSSES, "loss", f"must be one of {', '.join(LOSSES)}"),
+            (_finite(self.loss_scale_px) and self.loss_scale_px > 0, "loss_scale_px", "must be > 0"),
+            (_finite(self.min_loss_scale_px) and 0 < self.min_loss_scale_px <= self.loss_scale_px,
+             "min_loss_scale_px", "must be in (0, loss_scale_px]"),
+            (self.final_iterations >= 1, "final_iterations", "must be >= 1"),
+            (self.max_keyframes == 0 or self.max_keyframes >= 3, "max_keyframes", "must be 0 (all frames) or >= 3"),
+            (self.long_final_iterations >= 1, "long_final_iterations", "must be >= 1"),
+        ], self)
+        self.incremental.validate(prefix + "incremental.")
+
 
 @dataclass
 class PaperConfig:
@@ -102,6 +160,16 @@ class PaperConfig:
     log_every: int = 50
     """Record the loss every this many iterations."""
 
+    def validate(self, prefix: str = "--config.paper.") -> None:
+        """Raise :class:`InputError` naming the first setting that cannot work."""
+        rates = ("lr_quat", "lr_trans", "lr_focal", "lr_points", "distance_weight", "depth_weight", "init_noise")
+        check_settings(prefix, [
+            (self.iterations >= 1, "iterations", "must be >= 1"),
+            *[(_finite(getattr(self, name)) and getattr(self, name) >= 0, name, "must be >= 0") for name in rates],
+            (_finite(self.focal_init_factor) and self.focal_init_factor > 0, "focal_init_factor", "must be > 0"),
+            (self.log_every >= 1, "log_every", "must be >= 1"),
+        ], self)
+
 
 @dataclass
 class CalibrationConfig:
@@ -122,6 +190,17 @@ class CalibrationConfig:
     reference: Optional[Path] = None
     """Reference cameras (transforms.json or COLMAP sparse/0), only for the trajectory plot and the metrics in
     calibration.json; default: the scene's gt_transforms.json when present. Never used by the calibration."""
+
+    def validate(self, prefix: str = "--config.") -> None:
+        """Check every setting before any work (SPE, solver, paper mode): :class:`InputError` naming the first one
+        that cannot work, as ``prefix`` + its name (``--config.`` for sc4dgs-calibrate)."""
+        check_settings(prefix, [
+            (self.mode in ("default", "paper"), "mode", "must be default or paper"),
+            (self.min_points_per_frame >= 3, "min_points_per_frame", "must be >= 3"),
+        ], self)
+        self.spe.validate(prefix + "spe.")
+        self.solver.validate(prefix + "solver.")
+        self.paper.validate(prefix + "paper.")
 
     def to_json(self) -> dict:
         def conv(v):

@@ -144,7 +144,11 @@ def read_colmap_cameras(path: str | Path) -> CameraSet:
     path = Path(path)
     if not (path / "images.bin").exists() and not (path / "images.txt").exists():
         raise InputError(f"{path}: not a COLMAP model (no images.bin/images.txt); give sparse/0 or transforms.json")
-    rec = pycolmap.Reconstruction(str(path))
+    try:
+        rec = pycolmap.Reconstruction(str(path))
+    except Exception as exc:  # pycolmap raises plain RuntimeErrors for unreadable models
+        raise InputError(f"{path}: not a readable COLMAP model ({str(exc).splitlines()[0] if str(exc) else exc!r})"
+                         "; give sparse/0 or transforms.json") from None
     images = sorted(rec.images.values(), key=lambda im: im.name)
     images = [im for im in images if im.has_pose]
     if not images:

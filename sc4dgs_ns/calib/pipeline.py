@@ -1,15 +1,24 @@
 """Scene -> calibrated cameras: SPE (structural points) then self-calibration, with all outputs written into the
-output folder and a cache keyed by the input frames/masks and the config (a repeated call returns at once)."""
+output folder and a cache keyed by the input frames/masks, the config and the reference cameras (a repeated call
+returns at once).
+
+The cache is all or nothing: ``calibration.json``, written last, records the cache key and the SHA-256 of every
+other file of the result (``outputs``); a result is reused only when every one of them is there with that content.
+A file rewritten by another run (an interrupted or failed one, ``sc4dgs-spe`` alone) or damaged is reported in one
+line and the scene is calibrated again. Runs on one output folder are serialised by a lock, and the temporary files
+of a killed run are removed by the next one.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import platform
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -19,11 +28,18 @@ from sc4dgs_ns.calib.initialise import tracks_to_observations
 from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
 from sc4dgs_ns.calib.config import (CACHE_VERSION, CALIBRATION_FILE, COLMAP_DIR, PLY_FILE, POINTS_FILE,
                                     TRACKS_FILE, TRAJECTORY_FILE, TRANSFORMS_FILE, CalibrationConfig)
-from sc4dgs_ns.calib.paper import paper_solve
 from sc4dgs_ns.calib.solve import SolveResult, solve
 from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json, write_transforms_json
 from sc4dgs_ns.errors import InputError
-from sc4dgs_ns.io_utils import save_npz_atomic
+from sc4dgs_ns.io_utils import (ensure_writable_dir, output_lock, remove_stale_temps, save_npz_atomic,
+                                sha256_file)
+
+SPE_OUTPUTS = (TRACKS_FILE, "tracks.png", "tracks.mp4")
+"""What SPE writes into the output folder (:func:`sc4dgs_ns.spe.visualise.write_track_pictures` names the
+pictures)."""
+CALIBRATION_OUTPUTS = (TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE, f"{COLMAP_DIR}/cameras.bin",
+                       f"{COLMAP_DIR}/images.bin", f"{COLMAP_DIR}/points3D.bin")
+"""What the calibration writes besides calibration.json."""
 
 @dataclass
 class CalibrationResult:
@@ -50,19 +66,27 @@ class CalibrationResult:
         return self.output_dir / TRANSFORMS_FILE
 
 
-def hash_inputs(paths: list[Path], masks: Optional[np.ndarray], config: CalibrationConfig) -> str:
-    """SHA-256 of the frame file bytes, the motion masks [N, H, W] and the config (the cache key)."""
+def hash_inputs(frames, config: CalibrationConfig, file_paths: Sequence[str], reference_digest: str) -> str:
+    """The cache key: SHA-256 of the decoded frames (names, pixels [N, H, W, 3]), the motion masks [N, H, W], the
+    frame paths written into transforms.json, the config and the reference cameras' content."""
     digest = hashlib.sha256()
-    for p in paths:
-        digest.update(str(Path(p).name).encode())
-        digest.update(Path(p).read_bytes())
-    if masks is not None:
-        digest.update(np.packbits(np.asarray(masks, bool)).tobytes())
+    for name in frames.names:
+        digest.update(f"{name}\n".encode())
+    digest.update(np.ascontiguousarray(frames.rgb).tobytes())
+    if frames.masks is not None:
+        digest.update(np.packbits(np.asarray(frames.masks, bool)).tobytes())
+    digest.update(json.dumps(list(file_paths)).encode())
     cfg = config.to_json()
     cfg.pop("use_cache", None)
     digest.update(json.dumps(cfg, sort_keys=True).encode())
+    digest.update(reference_digest.encode())
     digest.update(str(CACHE_VERSION).encode())
     return digest.hexdigest()
+
+
+def output_digests(output_dir: Path, names: Sequence[str]) -> dict[str, str]:
+    """SHA-256 of each output file ``names`` (paths relative to ``output_dir``)."""
+    return {name: sha256_file(Path(output_dir) / name) for name in names}
 
 
 def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False,
@@ -76,6 +100,8 @@ def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False
     obs = tracks_to_observations(tracks["points_2d"], tracks["point_ids"], int(tracks["num_points"]), names,
                                  config.min_points_per_frame, source=source)
     if config.mode == "paper":
+        from sc4dgs_ns.calib.paper import paper_solve  # torch: imported only when paper mode runs
+
         if progress:
             from rich.progress import Progress
 
@@ -108,8 +134,11 @@ def per_frame_errors(result: SolveResult, obs) -> np.ndarray:
 
 def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height: int, image_paths: list[Path],
                   frame_names: list[str], times: np.ndarray, rgb: Optional[np.ndarray], config: CalibrationConfig,
-                  reference: Optional[CameraSet], timings: dict, cache_key: str = "") -> CalibrationResult:
-    """Write transforms.json, sparse/0, structural_points.ply, trajectory.png and calibration.json."""
+                  reference: Optional[CameraSet], timings: dict, cache_key: str = "",
+                  recorded_inputs: Sequence[str] = ()) -> CalibrationResult:
+    """Write transforms.json, sparse/0, structural_points.ply, trajectory.png and, last, calibration.json, which
+    records the SHA-256 of each of them and of ``recorded_inputs`` (files of this run already in ``output_dir``:
+    the SPE outputs, converted frames), the manifest :func:`load_cached` checks."""
     output_dir = Path(output_dir)
     tic = time.perf_counter()
     file_paths = relative_file_paths(image_paths, output_dir) if image_paths else [f"{n}.png" for n in frame_names]
@@ -126,9 +155,12 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
     metrics = None
     ref_w2c = None
     if reference is not None:
-        pred_m, ref_m = match_frames(cameras, reference)
-        metrics = camera_metrics(pred_m, ref_m).to_dict()
-        ref_w2c = ref_m.w2c if len(ref_m) == len(cameras) else None
+        try:
+            pred_m, ref_m = match_frames(cameras, reference)
+            metrics = camera_metrics(pred_m, ref_m).to_dict()
+            ref_w2c = ref_m.w2c if len(ref_m) == len(cameras) else None
+        except (InputError, ValueError, np.linalg.LinAlgError) as exc:
+            warn(f"reference cameras not comparable ({exc}); no metrics")
     plot_trajectory(output_dir / TRAJECTORY_FILE, result.w2c, ref_w2c,
                     title=f"{config.mode} mode, focal {result.focal_px:.1f} px")
     timings = dict(timings, **{f"solve/{k}": v for k, v in result.timings_s.items()},
@@ -147,6 +179,7 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
         "focal_hypotheses": result.hypotheses, "loss_history": result.loss_history,
         "timings_s": timings, "metrics_vs_reference": metrics, "config": config.to_json(),
         "versions": _versions(), "cache_key": cache_key,
+        "outputs": output_digests(output_dir, [*recorded_inputs, *CALIBRATION_OUTPUTS]),
     }
     write_calibration_json(output_dir / CALIBRATION_FILE, summary)
     return CalibrationResult(output_dir=output_dir, cameras=cameras, focal_px=result.focal_px, points=result.points,
@@ -178,73 +211,136 @@ def _versions() -> dict:
     return out
 
 
-def load_cached(output_dir: Path, cache_key: str) -> Optional[CalibrationResult]:
-    """The stored result when ``calibration.json`` has this cache key and every output exists; else None."""
+def warn(message: str) -> None:
+    """One ``warning: ...`` line on stderr (also under ns-train, whose logging we do not own)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def load_cached(output_dir: Path, cache_key: str) -> tuple[Optional[CalibrationResult], str]:
+    """(the stored result, "") when ``calibration.json`` has this cache key and every file its manifest names is
+    there with the recorded SHA-256; else (None, why not: one line, "" when there is no calibration at all)."""
     output_dir = Path(output_dir)
     path = output_dir / CALIBRATION_FILE
-    needed = [TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE, f"{COLMAP_DIR}/images.bin", TRACKS_FILE]
-    if not path.exists() or not all((output_dir / n).exists() for n in needed):
-        return None
+    if not path.exists():
+        return None, ""
     try:
         summary = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return None
-    if summary.get("cache_key") != cache_key:
-        return None
-    cameras = read_transforms_json(output_dir / TRANSFORMS_FILE)
-    with np.load(output_dir / POINTS_FILE) as stored:
-        points, valid = stored["points"].astype(np.float64), stored["valid"].astype(bool)
-        colours = stored["colours"]
-    return CalibrationResult(
-        output_dir=output_dir, cameras=cameras, focal_px=float(summary["focal_px"]), points=points,
-        point_valid=valid, mean_error_px=float(summary["mean_reprojection_error_px"]),
-        median_error_px=float(summary["median_reprojection_error_px"]),
-        per_frame_error_px=np.array(list(summary["per_frame_reprojection_error_px"].values())),
-        motion=summary["motion"], message=summary["message"], mode=summary["mode"], timings_s=summary["timings_s"],
-        point_colours=colours, cached=True, metrics=summary.get("metrics_vs_reference"))
+        outputs = summary["outputs"]
+        stored_key = summary["cache_key"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError):
+        return None, f"{path}: damaged or from an older version; calibrating again"
+    if stored_key != cache_key:
+        return None, ""
+    needed = [*SPE_OUTPUTS, *CALIBRATION_OUTPUTS]
+    if not isinstance(outputs, dict) or any(name not in outputs for name in needed):
+        return None, f"{path}: its list of outputs is incomplete (damaged); calibrating again"
+    for name, digest in outputs.items():
+        file = output_dir / name
+        if not file.is_file():
+            return None, f"{file}: missing from the cached calibration; calibrating again"
+        if sha256_file(file) != digest:
+            return None, (f"{file}: differs from the file the cached calibration wrote (damaged or rewritten by "
+                          "another run); calibrating again")
+    try:
+        cameras = read_transforms_json(output_dir / TRANSFORMS_FILE)
+        with np.load(output_dir / POINTS_FILE) as stored:
+            points, valid = stored["points"].astype(np.float64), stored["valid"].astype(bool)
+            colours = stored["colours"]
+        result = CalibrationResult(
+            output_dir=output_dir, cameras=cameras, focal_px=float(summary["focal_px"]), points=points,
+            point_valid=valid, mean_error_px=float(summary["mean_reprojection_error_px"]),
+            median_error_px=float(summary["median_reprojection_error_px"]),
+            per_frame_error_px=np.array(list(summary["per_frame_reprojection_error_px"].values())),
+            motion=summary["motion"], message=summary["message"], mode=summary["mode"],
+            timings_s=summary["timings_s"], point_colours=colours, cached=True,
+            metrics=summary.get("metrics_vs_reference"))
+    except (InputError, OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return None, f"{path}: unreadable cached result ({exc}); calibrating again"
+    return result, ""
 
 
-def read_reference(path: Optional[Path]) -> Optional[CameraSet]:
+def reference_digest(path: Optional[Path]) -> str:
+    """SHA-256 of the reference cameras' content (a file, or every file of a COLMAP folder); "none" without."""
+    if path is None or not Path(path).exists():
+        return "none"
+    path = Path(path)
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(f"{file.relative_to(path) if path.is_dir() else file.name}\n{sha256_file(file)}\n".encode())
+    return digest.hexdigest()
+
+
+def usable_reference(path: Optional[Path], frame_names: Sequence[str]) -> Optional[CameraSet]:
+    """The reference cameras at ``path`` when they can be read and compared with these frames; else a warning and
+    None (the reference only feeds the metrics: it never stops a calibration)."""
     if path is None:
         return None
-    return read_cameras(Path(path))
+    try:
+        reference = read_cameras(Path(path))
+    except InputError as exc:
+        warn(f"{exc}; calibrating without evaluation against the reference")
+        return None
+    stems = {Path(p).stem for p in reference.file_paths}
+    shared = sum(name in stems for name in frame_names)
+    if shared < 2 and len(reference) != len(frame_names):
+        warn(f"{path}: {len(reference)} reference cameras, none named after the {len(frame_names)} frames; "
+             "calibrating without evaluation against the reference")
+        return None
+    return reference
 
 
 def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optional[CalibrationConfig] = None,
                     progress: bool = True) -> CalibrationResult:
     """Run SPE + self-calibration on a scene and write every output into ``output_dir`` (default
-    ``<scene>/sc4dgs/``); a second call with the same frames, masks and config returns the cached result."""
+    ``<scene>/sc4dgs/``); a second call with the same frames, masks, config and reference returns the cached
+    result. Every setting and the output folder are checked before any work."""
     from sc4dgs_ns.frames import default_output_dir, load_frames
     from sc4dgs_ns.spe.extract import extract_structural_points
     from sc4dgs_ns.spe.visualise import write_track_pictures
 
     config = config if config is not None else CalibrationConfig()
+    config.validate()
     data = Path(data)
+    if not data.exists():
+        raise InputError(f"--data {data}: not found; give a scene folder or a video")
     output_dir = Path(output_dir) if output_dir is not None else default_output_dir(data)
-    timings: dict = {}
-    tic = time.perf_counter()
-    frames = load_frames(data, cache_dir=output_dir)
-    timings["load_frames"] = time.perf_counter() - tic
-    cache_key = hash_inputs(list(frames.image_paths), frames.masks, config)
-    if config.use_cache:
-        cached = load_cached(output_dir, cache_key)
-        if cached is not None:
-            return cached
-    config.spe.validate()
-    tic = time.perf_counter()
-    points = extract_structural_points(frames, config.spe, progress=progress)
-    points.save(output_dir / TRACKS_FILE)
-    write_track_pictures(frames, points, output_dir)
-    timings["spe"] = time.perf_counter() - tic
-    tic = time.perf_counter()
-    result, obs = solve_tracks(_tracks_dict(points), config, progress=progress,
-                               source=str(output_dir / TRACKS_FILE))
-    timings["calibrate"] = time.perf_counter() - tic
-    reference = read_reference(config.reference)
-    if reference is None and frames.reference_cameras is not None and frames.reference_cameras.suffix == ".json":
-        reference = read_reference(frames.reference_cameras)
-    return write_outputs(output_dir, result, obs, frames.width, frames.height, list(frames.image_paths),
-                         list(frames.names), frames.times, frames.rgb, config, reference, timings, cache_key)
+    ensure_writable_dir(output_dir)
+    with output_lock(output_dir):
+        remove_stale_temps(output_dir, [*SPE_OUTPUTS, *CALIBRATION_OUTPUTS, CALIBRATION_FILE, "frames",
+                                        "write-test", Path(COLMAP_DIR).parent.name])
+        remove_stale_temps(output_dir / Path(COLMAP_DIR).parent, [Path(COLMAP_DIR).name])
+        timings: dict = {}
+        tic = time.perf_counter()
+        frames = load_frames(data, cache_dir=output_dir)
+        timings["load_frames"] = time.perf_counter() - tic
+        reference_path = config.reference
+        if reference_path is None and frames.reference_cameras is not None \
+                and frames.reference_cameras.suffix == ".json":
+            reference_path = frames.reference_cameras
+        reference = usable_reference(reference_path, frames.names)
+        image_paths = list(frames.image_paths)
+        file_paths = relative_file_paths(image_paths, output_dir)
+        cache_key = hash_inputs(frames, config, file_paths, reference_digest(reference_path))
+        if config.use_cache:
+            cached, why_not = load_cached(output_dir, cache_key)
+            if cached is not None:
+                return cached
+            if why_not:
+                warn(why_not)
+        tic = time.perf_counter()
+        points = extract_structural_points(frames, config.spe, progress=progress)
+        points.save(output_dir / TRACKS_FILE)
+        write_track_pictures(frames, points, output_dir)
+        timings["spe"] = time.perf_counter() - tic
+        tic = time.perf_counter()
+        result, obs = solve_tracks(_tracks_dict(points), config, progress=progress,
+                                   source=str(output_dir / TRACKS_FILE))
+        timings["calibrate"] = time.perf_counter() - tic
+        converted = [p for p in file_paths if not p.startswith("..") and not Path(p).is_absolute()]
+        return write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths, list(frames.names),
+                             frames.times, frames.rgb, config, reference, timings, cache_key,
+                             recorded_inputs=[*SPE_OUTPUTS, *converted])
 
 
 def _tracks_dict(points) -> dict:

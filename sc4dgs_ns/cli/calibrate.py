@@ -1,4 +1,6 @@
-"""``sc4dgs-calibrate``: structural points + self-calibration of a scene -> transforms.json, sparse/0, ... ."""
+"""``sc4dgs-calibrate``: structural points + self-calibration of a scene -> transforms.json, sparse/0, ... .
+
+Only the settings are imported at module load (no solver, no torch), so ``--help`` answers at once."""
 
 from __future__ import annotations
 
@@ -6,12 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import tyro
-from rich.console import Console
-
 from sc4dgs_ns.calib.config import CalibrationConfig
-from sc4dgs_ns.calib.pipeline import calibrate_scene
-from sc4dgs_ns.errors import InputError, run_cli
+from sc4dgs_ns.errors import run_cli
 
 
 @dataclass
@@ -27,8 +25,10 @@ class CalibrateArgs:
 
 
 def main(args: CalibrateArgs) -> None:
-    if not args.data.exists():
-        raise InputError(f"--data {args.data}: not found; give a scene folder or a video")
+    from rich.console import Console
+
+    from sc4dgs_ns.calib.pipeline import calibrate_scene
+
     console = Console()
     result = calibrate_scene(args.data, args.output, args.config, progress=True)
     cached = " (cached)" if result.cached else ""
@@ -46,7 +46,9 @@ def main(args: CalibrateArgs) -> None:
 
 
 def entrypoint() -> None:
-    run_cli(main, tyro.cli(CalibrateArgs))
+    import tyro
+
+    run_cli(lambda: main(tyro.cli(CalibrateArgs)))
 
 
 if __name__ == "__main__":

@@ -7,13 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import tyro
-from rich.console import Console
-from rich.table import Table
-
-from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
 from sc4dgs_ns.errors import InputError, run_cli
-from sc4dgs_ns.io_utils import write_json_atomic
 
 
 @dataclass
@@ -29,6 +23,12 @@ class EvalCamerasArgs:
 
 
 def main(args: EvalCamerasArgs) -> dict:
+    from rich.console import Console
+    from rich.table import Table
+
+    from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
+    from sc4dgs_ns.io_utils import write_json_atomic
+
     for name, path in (("--pred", args.pred), ("--ref", args.ref)):
         if not path.exists():
             raise InputError(f"{name} {path}: not found; give a transforms.json or a COLMAP sparse/0 folder")
@@ -46,7 +46,9 @@ def main(args: EvalCamerasArgs) -> dict:
 
 
 def entrypoint() -> None:
-    run_cli(main, tyro.cli(EvalCamerasArgs))
+    import tyro
+
+    run_cli(lambda: main(tyro.cli(EvalCamerasArgs)))
 
 
 if __name__ == "__main__":

@@ -4,18 +4,15 @@
 from __future__ import annotations
 
 import dataclasses
-import logging
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import tyro
-from rich.console import Console
-from rich.logging import RichHandler
+from sc4dgs_ns.errors import InputError, run_cli
+from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 
-from sc4dgs_ns.errors import run_cli
-from sc4dgs_ns.spe.config import SpeConfig
-from sc4dgs_ns.spe.extract import run_spe
+CALIBRATION_FILE = "calibration.json"
 
 
 @dataclass(kw_only=True)
@@ -29,18 +26,53 @@ class SpeArgs(SpeConfig):
     """Output folder (default <scene>/sc4dgs/)."""
 
 
+def stale_calibration_note(output_dir: Path) -> Optional[str]:
+    """A one-line note when ``output_dir`` holds a calibration made from other tracks than its ``tracks.npz``."""
+    from sc4dgs_ns.io_utils import sha256_file
+
+    try:
+        recorded = json.loads((output_dir / CALIBRATION_FILE).read_text())["outputs"][TRACKS_FILE]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if recorded == sha256_file(output_dir / TRACKS_FILE):
+        return None
+    return (f"{output_dir / CALIBRATION_FILE} was made from other tracks: it is no longer used; sc4dgs-calibrate "
+            "(or ns-train) will calibrate again")
+
+
 def main(args: SpeArgs) -> Path:
-    """Run SPE and print where the outputs are."""
+    """Check the settings and the output folder, run SPE and print where the outputs are."""
+    from rich.console import Console
+
+    from sc4dgs_ns.frames import default_output_dir
+    from sc4dgs_ns.io_utils import ensure_writable_dir, output_lock, remove_stale_temps
+    from sc4dgs_ns.spe.extract import run_spe
+
     config = SpeConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(SpeConfig)})
-    path = run_spe(args.data, args.output, config, progress=True)
+    config.validate()
+    if not args.data.exists():
+        raise InputError(f"--data {args.data}: not found; give a scene folder or a video")
+    output = Path(args.output) if args.output is not None else default_output_dir(args.data)
+    ensure_writable_dir(output)
+    with output_lock(output):
+        remove_stale_temps(output, [TRACKS_FILE, "tracks.png", "tracks.mp4", "frames", "write-test"])
+        path = run_spe(args.data, output, config, progress=True)
     Console().print(f"wrote {path}, {path.parent / 'tracks.png'} and {path.parent / 'tracks.mp4'}")
+    note = stale_calibration_note(output)
+    if note:
+        Console(stderr=True).print(f"note: {note}", highlight=False, soft_wrap=True)
     return path
 
 
 def entrypoint() -> None:
     """Console script ``sc4dgs-spe``."""
+    import logging
+
+    import tyro
+    from rich.logging import RichHandler
+
     logging.basicConfig(level=logging.WARNING, format="%(message)s", handlers=[RichHandler(show_path=False)])
-    run_cli(main, tyro.cli(SpeArgs))
+    run_cli(lambda: main(tyro.cli(SpeArgs)))
 
 
 if __name__ == "__main__":

@@ -5,12 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-from rich.console import Console
-
 from sc4dgs_ns.errors import InputError, run_cli
 from sc4dgs_ns.synth.config import SynthConfig
-from sc4dgs_ns.synth.generate import generate_scene
 
 
 @dataclass(kw_only=True)
@@ -25,6 +21,10 @@ class SynthArgs(SynthConfig):
 
 def main(args: SynthArgs) -> Path:
     """Check the output folder, render the scene and print where it is."""
+    from rich.console import Console
+
+    from sc4dgs_ns.synth.generate import generate_scene
+
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise InputError(f"--output: {out} is a file; give a folder path")
@@ -40,7 +40,9 @@ def main(args: SynthArgs) -> Path:
 
 def entrypoint() -> None:
     """Console script ``sc4dgs-synth``."""
-    run_cli(main, tyro.cli(SynthArgs))
+    import tyro
+
+    run_cli(lambda: main(tyro.cli(SynthArgs)))
 
 
 if __name__ == "__main__":

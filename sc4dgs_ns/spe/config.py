@@ -62,8 +62,9 @@ class SpeConfig:
     seed: int = 0
     """Random seed for picking new points."""
 
-    def validate(self) -> None:
-        """Raise :class:`InputError` naming the option when a value cannot work."""
+    def validate(self, prefix: str = "--") -> None:
+        """Raise :class:`InputError` naming the option (``prefix`` + its name, hyphenated) when a value cannot
+        work: ``--`` for sc4dgs-spe, ``--config.spe.`` for sc4dgs-calibrate."""
         checks = [
             (self.points_per_frame >= 1, "points_per_frame", "must be >= 1"),
             (1 <= self.reseed_threshold <= self.points_per_frame, "reseed_threshold",
@@ -82,10 +83,12 @@ class SpeConfig:
             (self.onnx_overlap >= 1, "onnx_overlap", "must be >= 1"),
             (self.tracker != "cotracker-onnx" or self.onnx_model is not None, "onnx_model",
              "needed with tracker=cotracker-onnx; give the exported CoTracker .onnx file"),
+            (self.onnx_model is None or Path(self.onnx_model).is_file(), "onnx_model",
+             "file not found; give the CoTracker .onnx file exported as in docs/cotracker_onnx.md"),
         ]
         for ok, name, message in checks:
             if not ok:
-                raise InputError(f"--{name.replace('_', '-')}: {message}")
+                raise InputError(f"{prefix}{name.replace('_', '-')} {getattr(self, name)!r}: {message}")
 
     def to_json(self) -> str:
         return json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()})

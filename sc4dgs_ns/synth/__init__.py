@@ -1,8 +1,16 @@
-"""Deterministic synthetic dynamic scenes with exact ground truth (``sc4dgs-synth``)."""
+"""Deterministic synthetic dynamic scenes with exact ground truth (``sc4dgs-synth``).
 
-from sc4dgs_ns.synth.config import SynthConfig
-from sc4dgs_ns.synth.contact_sheet import make_contact_sheet
-from sc4dgs_ns.synth.generate import generate_scene
-from sc4dgs_ns.synth.ground_truth import GroundTruth, load_ground_truth
+The names below load on first use, so that importing :mod:`sc4dgs_ns.synth.config` (``--help``) stays light.
+"""
 
-__all__ = ["GroundTruth", "SynthConfig", "generate_scene", "load_ground_truth", "make_contact_sheet"]
+from importlib import import_module
+
+_EXPORTS = {"SynthConfig": "config", "make_contact_sheet": "contact_sheet", "generate_scene": "generate",
+            "GroundTruth": "ground_truth", "load_ground_truth": "ground_truth"}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{_EXPORTS[name]}"), name)
