@@ -35,3 +35,14 @@ def no_network(monkeypatch):
     monkeypatch.setattr(torch.hub, "load_state_dict_from_url", refuse)
     monkeypatch.setattr(torch.hub, "download_url_to_file", refuse)
     monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", refuse)
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    """A 12-frame 96x72 synthetic orbit (images/, masks/, gt_transforms.json), generated once; tests that change it
+    copy it first."""
+    from sc4dgs_ns.synth.config import SynthConfig
+    from sc4dgs_ns.synth.generate import generate_scene
+
+    return generate_scene(SynthConfig(preset="orbit", width=96, height=72, num_frames=12, supersample=1, seed=0),
+                          tmp_path_factory.mktemp("tiny") / "scene", show_progress=False)

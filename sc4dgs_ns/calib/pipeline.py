@@ -190,24 +190,15 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
 
 
 def _versions() -> dict:
-    import cv2
-    import scipy
-    import torch
+    """Versions of the libraries behind a result (read from the installed metadata: nothing heavy is imported)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    out = {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-           "opencv": cv2.__version__, "torch": torch.__version__}
-    try:
-        import pycolmap
-
-        out["pycolmap"] = pycolmap.__version__
-    except ImportError:
-        pass
-    try:
-        from importlib.metadata import version
-
-        out["sc4dgs-ns"] = version("sc4dgs-ns")
-    except Exception:
-        pass
+    out = {"python": platform.python_version()}
+    for package in ("numpy", "scipy", "opencv-contrib-python-headless", "torch", "pycolmap", "sc4dgs-ns"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:
+            pass
     return out
 
 
