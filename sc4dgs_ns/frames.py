@@ -37,7 +37,7 @@ from PIL import Image, ImageFile, UnidentifiedImageError
 
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import normalised_times
-from sc4dgs_ns.io_utils import atomic_dir, write_json_atomic
+from sc4dgs_ns.io_utils import atomic_dir, sha256_file, write_json_atomic
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv")
@@ -239,16 +239,9 @@ def _normalised_frames(paths: list[Path], rgb: np.ndarray, exact: bool, cache_di
         return list(paths)
     frames_dir = cache_dir / "frames"
     manifest = {"converted": [[str(p.resolve()), p.stat().st_size, p.stat().st_mtime_ns] for p in paths]}
-    out = [frames_dir / f"{p.stem}.png" for p in paths]
-    if _cache_manifest_matches(frames_dir / "source.json", manifest, len(paths)):
-        return out
-    with atomic_dir(frames_dir) as tmp:
-        for path, img in zip(out, rgb):
-            if not cv2.imwrite(str(tmp / path.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-                raise InputError(f"{frames_dir}: cannot write converted frame {path.name}; check the disk space and "
-                                 "permissions, or give --output elsewhere")
-        write_json_atomic(tmp / "source.json", {**manifest, "count": len(paths)})
-    return out
+    if not _cache_manifest_matches(frames_dir / "source.json", manifest, len(paths)):
+        _write_frames_dir(frames_dir, rgb, [p.stem for p in paths], manifest)
+    return [frames_dir / f"{p.stem}.png" for p in paths]
 
 
 def _check_count(paths: list[Path], source: Path) -> None:
@@ -338,12 +331,7 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Path) -> Frames:
     manifest = {"video": str(video.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
     if not _cache_manifest_matches(frames_dir / "source.json", manifest):
         rgb_list = _decode_video(video)
-        with atomic_dir(frames_dir) as tmp:
-            for i, img in enumerate(rgb_list):
-                if not cv2.imwrite(str(tmp / f"{i:05d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-                    raise InputError(f"{frames_dir}: cannot write decoded frame {i}; check the disk space and "
-                                     "permissions, or give --output elsewhere")
-            write_json_atomic(tmp / "source.json", {**manifest, "count": len(rgb_list)})
+        _write_frames_dir(frames_dir, rgb_list, [f"{i:05d}" for i in range(len(rgb_list))], manifest)
     paths = _listed_images(frames_dir)
     _check_count(paths, video)
     rgb, _ = _stack_images(paths)  # our own 8-bit RGB PNGs
@@ -364,14 +352,29 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Path) -> Frames:
 
 def _cache_manifest_matches(manifest_path: Path, manifest: dict, count: Optional[int] = None) -> bool:
     """Whether the frames beside ``manifest_path`` come from the very sources ``manifest`` describes and are all
-    there (``count`` of them when given)."""
+    there, unchanged since written (``count`` of them when given)."""
     try:
         stored = json.loads(manifest_path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        digests = stored.pop("sha256")
+        stored_count = stored.pop("count")
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError):
         return False
-    stored_count = stored.pop("count", None) if isinstance(stored, dict) else None
-    present = len(_image_files(manifest_path.parent))
-    return stored == manifest and stored_count == present and (count is None or count == present)
+    present = _image_files(manifest_path.parent)
+    if stored != manifest or stored_count != len(present) or (count is not None and count != len(present)):
+        return False
+    return isinstance(digests, dict) and all(digests.get(p.name) == sha256_file(p) for p in present)
+
+
+def _write_frames_dir(frames_dir: Path, rgb_frames, names: list[str], manifest: dict) -> None:
+    """Write 8-bit RGB frames ``[H, W, 3]`` as ``<name>.png`` into ``frames_dir`` (replaced as a whole) with
+    ``source.json``: ``manifest`` plus the count and SHA-256 of every file."""
+    with atomic_dir(frames_dir) as tmp:
+        for name, img in zip(names, rgb_frames):
+            if not cv2.imwrite(str(tmp / f"{name}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise InputError(f"{frames_dir}: cannot write frame {name}.png; check the disk space and "
+                                 "permissions, or give --output elsewhere")
+        digests = {f"{name}.png": sha256_file(tmp / f"{name}.png") for name in names}
+        write_json_atomic(tmp / "source.json", {**manifest, "count": len(names), "sha256": digests})
 
 
 def _decode_video(video: Path) -> list[np.ndarray]:

@@ -290,3 +290,123 @@ def test_real_davis_clip(shared_data: Path) -> None:
     coverage = frames.masks.mean(axis=(1, 2))  # [N]
     assert (coverage > 0.001).all() and (coverage < 0.2).all()  # the rider covers 0.3-4 %
     assert frames.names[0] == "00000" and frames.times[-1] == 1.0
+
+
+# --- issue 12: one reading of every input, or a refusal ------------------------------------------------------------
+
+
+def _nerfstudio_pixels(paths: list[Path]) -> np.ndarray:
+    """The frames as nerfstudio's training loader decodes them (InputDataset.get_numpy_image)."""
+    import torch
+    from nerfstudio.cameras.cameras import Cameras
+    from nerfstudio.data.dataparsers.base_dataparser import DataparserOutputs
+    from nerfstudio.data.datasets.base_dataset import InputDataset
+    from nerfstudio.data.scene_box import SceneBox
+
+    n = len(paths)
+    cameras = Cameras(camera_to_worlds=torch.eye(4)[:3].repeat(n, 1, 1), fx=10.0, fy=10.0, cx=W / 2, cy=H / 2,
+                      width=W, height=H)
+    outputs = DataparserOutputs(image_filenames=list(paths), cameras=cameras,
+                                scene_box=SceneBox(aabb=torch.tensor([[-1.0] * 3, [1.0] * 3])))
+    dataset = InputDataset(outputs)
+    return np.stack([dataset.get_numpy_image(i)[..., :3] for i in range(n)])
+
+
+@pytest.mark.parametrize("kind", ["grey16", "palette", "rgba", "grey8"])
+def test_16bit_grey_palette_alpha_read_as_training_reads_them(tmp_path: Path, kind: str) -> None:
+    """Item 2: calibration and training see the same pixels: frames nerfstudio would decode differently (16-bit
+    grey wraps, a palette gives indices) are converted once to 8-bit RGB in <output>/frames/."""
+    rng = np.random.default_rng(1)
+    (tmp_path / "images").mkdir()
+    expected = []
+    for i in range(N):
+        grey16 = rng.integers(0, 65536, size=(H, W), dtype=np.uint16)
+        path = tmp_path / "images" / f"{i:05d}.png"
+        if kind == "grey16":
+            cv2.imwrite(str(path), grey16)
+            expected.append(np.repeat(np.rint(grey16 / 257.0).astype(np.uint8)[..., None], 3, axis=2))
+        elif kind == "grey8":
+            cv2.imwrite(str(path), (grey16 >> 8).astype(np.uint8))
+            expected.append(np.repeat((grey16 >> 8).astype(np.uint8)[..., None], 3, axis=2))
+        elif kind == "palette":
+            index = (grey16 % 4).astype(np.uint8)
+            palette = [0, 0, 0, 250, 10, 10, 10, 250, 10, 10, 10, 250]
+            img = Image.fromarray(index, mode="P")
+            img.putpalette(palette + [0] * (768 - len(palette)))
+            img.save(path)
+            expected.append(np.asarray(palette, np.uint8).reshape(-1, 3)[index])
+        else:
+            rgba = rng.integers(0, 256, size=(H, W, 4), dtype=np.uint8)
+            Image.fromarray(rgba, mode="RGBA").save(path)
+            expected.append(rgba[..., :3])
+    out = tmp_path / "out"
+    frames = load_frames(tmp_path, cache_dir=out)
+    np.testing.assert_array_equal(frames.rgb, np.stack(expected))
+    np.testing.assert_array_equal(_nerfstudio_pixels(frames.image_paths), frames.rgb)
+    if kind == "grey8":  # nerfstudio reads 8-bit grey as we do: the inputs themselves are used
+        assert frames.image_paths[0].parent == tmp_path / "images" and not (out / "frames").exists()
+    else:
+        assert all(p.parent == out / "frames" for p in frames.image_paths)
+        stamps = [p.stat().st_mtime_ns for p in frames.image_paths]
+        assert [p.stat().st_mtime_ns for p in load_frames(tmp_path, cache_dir=out).image_paths] == stamps
+        frames.image_paths[1].write_bytes(b"damaged")  # a damaged conversion is redone, never given to training
+        again = load_frames(tmp_path, cache_dir=out)
+        np.testing.assert_array_equal(_nerfstudio_pixels(again.image_paths), frames.rgb)
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+def test_truncated_frame_is_refused(tmp_path: Path, ext: str) -> None:
+    """Item 3: a frame cut in half is refused (libjpeg only warns and decodes the rest grey)."""
+    paths = write_pngs(tmp_path / "images", smooth_rgb(), ext=ext)
+    data = paths[2].read_bytes()
+    paths[2].write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match=rf"00002\{ext}: unreadable, truncated"):
+        load_frames(tmp_path)
+
+
+def test_frames_plus_a_video_is_ambiguous(tmp_path: Path) -> None:
+    """Item 6: frames and one video in one folder: refused, naming both readings; each one can be given."""
+    write_pngs(tmp_path, smooth_rgb())
+    write_video(tmp_path / "clip.avi", smooth_rgb(), "MJPG")
+    with pytest.raises(InputError, match=r"ambiguous.*video .*clip\.avi.* or as the 5 images"):
+        load_frames(tmp_path)
+    assert len(load_frames(tmp_path / "clip.avi")) == N
+    (tmp_path / "images").mkdir()
+    with pytest.raises(InputError, match=r"ambiguous.*frames in .*images"):
+        load_frames(tmp_path)
+
+
+def test_output_folder_is_never_read_as_input(tmp_path: Path) -> None:
+    """Item 6: --output equal to the flat frame folder is refused (its tracks.mp4 would be the next run's
+    video); an output folder given as --data is refused too."""
+    write_pngs(tmp_path / "flat", make_rgb())
+    with pytest.raises(InputError, match=r"--output .*flat: is the input folder"):
+        load_frames(tmp_path / "flat", cache_dir=tmp_path / "flat")
+    write_pngs(tmp_path / "scene" / "images", make_rgb())
+    for folder in (tmp_path / "scene", tmp_path / "scene" / "images"):
+        with pytest.raises(InputError, match="is the input folder"):
+            load_frames(tmp_path / "scene", cache_dir=folder)
+    out = tmp_path / "scene" / "sc4dgs"
+    write_pngs(out, make_rgb())
+    (out / "tracks.npz").write_bytes(b"")
+    with pytest.raises(InputError, match=r"an sc4dgs output folder \(holds tracks.npz\)"):
+        load_frames(out)
+
+
+def test_unpadded_names_sort_naturally(tmp_path: Path) -> None:
+    """Item 7: frame_1 ... frame_12 are read in number order, not as text (frame_10 after frame_9)."""
+    rgb = make_rgb(12)
+    names = [f"frame_{i + 1}" for i in range(12)]
+    write_pngs(tmp_path / "images", rgb, names)
+    write_masks(tmp_path / "masks", np.zeros((12, H, W), bool), names)
+    frames = load_frames(tmp_path)
+    assert frames.names == names
+    np.testing.assert_array_equal(frames.rgb, rgb)
+
+
+def test_masks_with_wrong_extension_are_named(tmp_path: Path) -> None:
+    """Item 7: masks saved as .jpg are reported, not ignored."""
+    write_pngs(tmp_path / "images", make_rgb())
+    write_pngs(tmp_path / "masks", make_rgb(), ext=".jpg")
+    with pytest.raises(InputError, match=r"masks/00000\.jpg: masks must be PNG"):
+        load_frames(tmp_path)
