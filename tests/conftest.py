@@ -38,7 +38,7 @@ def no_network(monkeypatch):
 
 
 @pytest.fixture(scope="session")
-def tiny_scene(tmp_path_factory) -> Path:
+def small_orbit(tmp_path_factory) -> Path:
     """A 12-frame 96x72 synthetic orbit (images/, masks/, gt_transforms.json), generated once; tests that change it
     copy it first."""
     from sc4dgs_ns.synth.config import SynthConfig

@@ -39,15 +39,15 @@ def temp_files(out: Path) -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def runs(tiny_scene, tmp_path_factory):
+def runs(small_orbit, tmp_path_factory):
     """Clean results of the default settings (A) and of other SPE settings (B); every output folder of this module
     is a sibling of these, so the frame paths written into transforms.json (and the cache keys) are the same."""
     base = tmp_path_factory.mktemp("cache")
     clean_a = base / "clean_a"
     clean_b = base / "clean_b"
-    calibrate_scene(tiny_scene, clean_a, CalibrationConfig(), progress=False)
-    calibrate_scene(tiny_scene, clean_b, CalibrationConfig(spe=OTHER_SPE), progress=False)
-    return {"scene": tiny_scene, "base": base, "a": clean_a, "b": clean_b, "fp_a": fingerprint(clean_a),
+    calibrate_scene(small_orbit, clean_a, CalibrationConfig(), progress=False)
+    calibrate_scene(small_orbit, clean_b, CalibrationConfig(spe=OTHER_SPE), progress=False)
+    return {"scene": small_orbit, "base": base, "a": clean_a, "b": clean_b, "fp_a": fingerprint(clean_a),
             "fp_b": fingerprint(clean_b)}
 
 

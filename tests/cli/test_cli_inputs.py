@@ -41,23 +41,23 @@ def _one_error_line(result: subprocess.CompletedProcess) -> str:
 
 
 @pytest.fixture
-def scene(tiny_scene, tmp_path) -> Path:
+def scene(small_orbit, tmp_path) -> Path:
     out = tmp_path / "scene"
-    shutil.copytree(tiny_scene, out)
+    shutil.copytree(small_orbit, out)
     return out
 
 
 # --- item 4: read-only inputs ---------------------------------------------------------------------------------------
 
 
-def test_read_only_scene_asks_for_output_before_any_work(tiny_scene):
+def test_read_only_scene_asks_for_output_before_any_work(small_orbit):
     """A scene folder the user cannot write: one line naming the folder and --output, before SPE runs."""
     if os.geteuid() == 0 and shutil.which("setpriv") is None:
         pytest.skip("running as root without setpriv: a read-only folder cannot be simulated")
     top = Path(tempfile.mkdtemp(prefix="sc4dgs-ro-"))
     try:
         scene = top / "scene"
-        shutil.copytree(tiny_scene, scene)
+        shutil.copytree(small_orbit, scene)
         for path in [top, *scene.rglob("*"), scene]:
             path.chmod(stat.S_IRUSR | stat.S_IRGRP | stat.S_IROTH | (0o111 if path.is_dir() else 0))
         command = [sys.executable, "-m", "sc4dgs_ns.cli.calibrate", "--data", str(scene)]

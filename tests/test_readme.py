@@ -1,0 +1,127 @@
+"""Issue 12, item 8: every command of the fenced code blocks of README.md and configs/README.md runs, in the README's
+own spelling, on a small scene (ns-train with a few steps: the options below are added right after the method name;
+``outputs/.../config.yml`` is the run the README's own ns-train made)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from readme_commands import fenced_commands  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[1]
+READMES = [ROOT / "README.md", ROOT / "configs" / "README.md"]
+SCENE_PLACEHOLDERS = ("my_scene/", "scene/", "tiny_scene/")
+RUN_PLACEHOLDER = "outputs/.../config.yml"
+NOT_RUN = {
+    ("make", "example"): "installs .venv and runs the example: what CI's fresh clone does (.ci/)",
+    ("make", "test"): "runs this very test suite",
+    ("source", ".venv/bin/activate"): "shell setup; the venv's activate script is checked instead",
+}
+FEW_STEPS = ["--max-num-iterations", "2", "--vis", "tensorboard"]
+
+
+def _commands() -> list[list[str]]:
+    return [c for readme in READMES for c in fenced_commands(readme)]
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", MPLBACKEND="Agg")
+
+
+def _substitute(argv: list[str], scene: Path, run_config: str) -> list[str]:
+    out = []
+    for token in argv:
+        if token in SCENE_PLACEHOLDERS:
+            token = f"{scene}/"
+        out.append(token.replace(RUN_PLACEHOLDER, run_config))
+    return out
+
+
+def test_readme_commands_are_all_covered():
+    commands = _commands()
+    assert any(c[0] == "ns-train" for c in commands) and any(c[0] == "sc4dgs-camera-path" for c in commands)
+    unknown = [c for c in commands if tuple(c) not in NOT_RUN and c[0] not in ("ns-train", "ns-viewer", "ns-eval",
+                                                                                   "ns-render", "sc4dgs-camera-path")]
+    assert unknown == [], f"README commands this test does not know how to run: {unknown}"
+    assert (Path(sys.executable).parent / "activate").is_file()
+
+
+def test_readme_has_no_rejected_spelling():
+    """The dataparser's options go after its subcommand (``sc4dgs-data --use-reference-cameras True``): the
+    ``--pipeline.datamanager.dataparser.*`` form is rejected by ns-train."""
+    for readme in READMES:
+        assert "--pipeline.datamanager.dataparser." not in readme.read_text(), readme
+
+
+def test_readme_commands_run(small_orbit, tmp_path):
+    scene = tmp_path / "scene"
+    shutil.copytree(small_orbit, scene)
+    commands = [c for c in _commands() if tuple(c) not in NOT_RUN]
+    first_train = next(i for i, c in enumerate(commands) if c[0] == "ns-train")
+    run_config = f"outputs/scene/{commands[first_train][1]}/readme{first_train}/config.yml"
+    batch, expected_runs, viewer = [], {}, None
+    for i, argv in enumerate(commands):
+        argv = _substitute(argv, scene, run_config)
+        if argv[0] == "ns-train":
+            argv = [*argv[:2], *FEW_STEPS, "--timestamp", f"readme{i}", *argv[2:]]
+            expected_runs[f"outputs/scene/{argv[1]}/readme{i}/config.yml"] = commands[i]
+        if argv[0] == "ns-viewer":  # runs until stopped: started on its own below
+            viewer = argv
+            continue
+        batch.append(argv)
+    (tmp_path / "commands.json").write_text(json.dumps(batch))
+    result = subprocess.run([sys.executable, str(Path(__file__).parent / "readme_commands.py"), "commands.json",
+                             "statuses.json"], cwd=tmp_path, capture_output=True, text=True, timeout=1500, env=_env())
+    assert (tmp_path / "statuses.json").is_file(), result.stderr[-5000:]
+    statuses = json.loads((tmp_path / "statuses.json").read_text())
+    failed = [(" ".join(argv), status) for argv, status in zip(batch, statuses) if status != 0]
+    assert failed == [], "\n".join(line for line in result.stderr.splitlines() if "[readme]" in line or
+                                   "rror" in line)[-5000:]
+
+    for config, readme_argv in expected_runs.items():  # each run exists and took the README's overrides
+        saved = (tmp_path / config).read_text()
+        spelled = " ".join(readme_argv)
+        for option, value in re.findall(r"--([\w.-]+) (True|False|all)\b", spelled):
+            field = option.split(".")[-1].replace("-", "_")
+            assert re.search(rf"\b{field}: {value.lower() if value != 'all' else 'all'}\b", saved), (spelled, field)
+    assert "psnr" in json.loads((tmp_path / "eval.json").read_text())["results"]
+    assert json.loads((tmp_path / "bullet.json").read_text())["camera_path"]
+    assert (tmp_path / "bullet.mp4").stat().st_size > 0
+
+    assert viewer is not None
+    _viewer_starts(viewer, tmp_path)
+
+
+def _viewer_starts(argv: list[str], cwd: Path, timeout_s: float = 300.0) -> None:
+    """``ns-viewer`` as the README spells it loads the run and serves it (its websocket URL printed); stopped then."""
+    process = subprocess.Popen([str(Path(sys.executable).parent / argv[0]), *argv[1:]], cwd=cwd, env=_env(),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not any(re.search(r"ws://[\w.:-]+:\d+", line) for line in list(lines)):
+            assert process.poll() is None, "ns-viewer exited:\n" + "".join(lines)[-3000:]
+            assert time.monotonic() < deadline, "ns-viewer did not start:\n" + "".join(lines)[-3000:]
+            time.sleep(0.2)
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=10)
