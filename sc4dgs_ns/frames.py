@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageFile, UnidentifiedImageError
 
+from sc4dgs_ns.calib.config import CALIBRATION_FILE, TRACKS_FILE
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import normalised_times
 from sc4dgs_ns.io_utils import atomic_dir, sha256_file, write_json_atomic
@@ -44,7 +45,7 @@ VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv")
 MIN_FRAMES = 3
 OUTPUT_DIR_NAME = "sc4dgs"
 REFERENCE_CAMERAS_FILE = "gt_transforms.json"
-OUTPUT_MARKERS = ("calibration.json", "tracks.npz")
+OUTPUT_MARKERS = (CALIBRATION_FILE, TRACKS_FILE)
 """Files only an sc4dgs output folder holds: such a folder is never read as a scene."""
 EXACT_MODES = ("RGB", "L")
 """PIL modes whose pixels nerfstudio's loader (``np.array(Image.open(f), dtype=uint8)``) reads as we do."""

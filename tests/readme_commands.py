@@ -8,6 +8,7 @@ import json
 import re
 import shlex
 import sys
+import time
 import traceback
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -31,6 +32,7 @@ def run_console_commands(commands: list[list[str]]) -> list[int]:
     for argv in commands:
         (entry,) = entry_points(group="console_scripts", name=argv[0])
         sys.argv = list(argv)
+        tic = time.perf_counter()
         status = 0
         try:
             entry.load()()
@@ -39,7 +41,8 @@ def run_console_commands(commands: list[list[str]]) -> list[int]:
         except Exception:  # noqa: BLE001  (reported as the command's failure)
             traceback.print_exc()
             status = 1
-        print(f"[readme] {shlex.join(argv)} -> {status}", file=sys.stderr, flush=True)
+        print(f"[readme] {shlex.join(argv)} -> {status} ({time.perf_counter() - tic:.1f} s)", file=sys.stderr,
+              flush=True)
         statuses.append(status)
     return statuses
 

@@ -30,7 +30,10 @@ NOT_RUN = {
     ("make", "test"): "runs this very test suite",
     ("source", ".venv/bin/activate"): "shell setup; the venv's activate script is checked instead",
 }
-FEW_STEPS = ["--max-num-iterations", "2", "--vis", "tensorboard"]
+FEW_STEPS = ["--max-num-iterations", "2", "--vis", "tensorboard", "--pipeline.datamanager.camera-res-scale-factor",
+             "0.5"]
+"""Added to each ns-train: two steps, no viewer server, half resolution (the CPU rasterizer's cost grows with the
+pixels; ns-render renders at the training cameras' size)."""
 
 
 def _commands() -> list[list[str]]:
@@ -87,6 +90,7 @@ def test_readme_commands_run(small_orbit, tmp_path):
                              "statuses.json"], cwd=tmp_path, capture_output=True, text=True, timeout=1500, env=_env())
     assert (tmp_path / "statuses.json").is_file(), result.stderr[-5000:]
     statuses = json.loads((tmp_path / "statuses.json").read_text())
+    print("\n".join(line for line in result.stderr.splitlines() if line.startswith("[readme]")))
     failed = [(" ".join(argv), status) for argv, status in zip(batch, statuses) if status != 0]
     assert failed == [], "\n".join(line for line in result.stderr.splitlines() if "[readme]" in line or
                                    "rror" in line)[-5000:]

@@ -18,7 +18,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import TYPE_CHECKING, Optional, Sequence
 
 import numpy as np
 
@@ -33,13 +33,15 @@ from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json, write_transfor
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.io_utils import (ensure_writable_dir, output_lock, remove_stale_temps, save_npz_atomic,
                                 sha256_file)
+from sc4dgs_ns.spe.config import SPE_OUTPUTS
 
-SPE_OUTPUTS = (TRACKS_FILE, "tracks.png", "tracks.mp4")
-"""What SPE writes into the output folder (:func:`sc4dgs_ns.spe.visualise.write_track_pictures` names the
-pictures)."""
+if TYPE_CHECKING:
+    from sc4dgs_ns.frames import Frames
+
 CALIBRATION_OUTPUTS = (TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE, f"{COLMAP_DIR}/cameras.bin",
                        f"{COLMAP_DIR}/images.bin", f"{COLMAP_DIR}/points3D.bin")
 """What the calibration writes besides calibration.json."""
+
 
 @dataclass
 class CalibrationResult:
@@ -66,7 +68,7 @@ class CalibrationResult:
         return self.output_dir / TRANSFORMS_FILE
 
 
-def hash_inputs(frames, config: CalibrationConfig, file_paths: Sequence[str], reference_digest: str) -> str:
+def hash_inputs(frames: Frames, config: CalibrationConfig, file_paths: Sequence[str], reference_digest: str) -> str:
     """The cache key: SHA-256 of the decoded frames (names, pixels [N, H, W, 3]), the motion masks [N, H, W], the
     frame paths written into transforms.json, the config and the reference cameras' content."""
     digest = hashlib.sha256()

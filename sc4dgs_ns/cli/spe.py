@@ -9,10 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from sc4dgs_ns.calib.config import CALIBRATION_FILE
 from sc4dgs_ns.errors import InputError, run_cli
-from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
-
-CALIBRATION_FILE = "calibration.json"
+from sc4dgs_ns.spe.config import SPE_OUTPUTS, TRACKS_FILE, SpeConfig
 
 
 @dataclass(kw_only=True)
@@ -55,7 +54,7 @@ def main(args: SpeArgs) -> Path:
     output = Path(args.output) if args.output is not None else default_output_dir(args.data)
     ensure_writable_dir(output)
     with output_lock(output):
-        remove_stale_temps(output, [TRACKS_FILE, "tracks.png", "tracks.mp4", "frames", "write-test"])
+        remove_stale_temps(output, [*SPE_OUTPUTS, "frames", "write-test"])
         path = run_spe(args.data, output, config, progress=True)
     Console().print(f"wrote {path}, {path.parent / 'tracks.png'} and {path.parent / 'tracks.mp4'}")
     note = stale_calibration_note(output)

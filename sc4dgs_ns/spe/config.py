@@ -12,6 +12,8 @@ from sc4dgs_ns.errors import InputError
 
 TRACKS_FILE = "tracks.npz"
 """The structural points of a scene, in its output folder (:meth:`sc4dgs_ns.spe.extract.StructuralPoints.save`)."""
+SPE_OUTPUTS = (TRACKS_FILE, "tracks.png", "tracks.mp4")
+"""Everything SPE writes into the output folder (the pictures by :func:`sc4dgs_ns.spe.visualise.write_track_pictures`)."""
 
 
 @dataclass

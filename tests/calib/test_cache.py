@@ -119,7 +119,7 @@ def _fault_run(k: int, mode: str, out: Path, scene: Path) -> subprocess.Complete
                           capture_output=True, text=True, timeout=300, env=env)
 
 
-@pytest.mark.parametrize("k", [1, 5])
+@pytest.mark.parametrize("k", [5, 8])
 def test_sigkill_mid_run_then_clean_result(runs, k):
     """SIGKILL just before the k-th rename (after SPE's tracks.npz; inside the export): the temp file it leaves is
     removed by the next run, which does not trust the mixture."""
