@@ -47,7 +47,6 @@ def test_outputs_get_umask_permissions(tmp_path):
 def test_atomic_dir_keeps_the_old_folder_when_the_swap_fails(tmp_path, monkeypatch):
     import os
 
-
     target = tmp_path / "model"
     target.mkdir()
     (target / "old.bin").write_text("old")
