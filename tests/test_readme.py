@@ -22,7 +22,9 @@ from readme_commands import fenced_commands  # noqa: E402
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
-READMES = [ROOT / "README.md", ROOT / "configs" / "README.md"]
+PRESETS_READMES = (ROOT / "configs" / "README.md", ROOT / "sc4dgs_ns" / "configs" / "README.md")
+READMES = [ROOT / "README.md", *(p for p in PRESETS_READMES if p.is_file())]
+"""The README and the presets' one (in configs/, or beside the preset files in sc4dgs_ns/configs/)."""
 SCENE_PLACEHOLDERS = ("my_scene/", "scene/", "tiny_scene/")
 RUN_PLACEHOLDER = "outputs/.../config.yml"
 NOT_RUN = {

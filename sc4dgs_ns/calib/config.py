@@ -198,7 +198,7 @@ class CalibrationConfig:
             (self.mode in ("default", "paper"), "mode", "must be default or paper"),
             (self.min_points_per_frame >= 3, "min_points_per_frame", "must be >= 3"),
         ], self)
-        self.spe.validate(prefix + "spe.")
+        self.spe.validate()
         self.solver.validate(prefix + "solver.")
         self.paper.validate(prefix + "paper.")
 

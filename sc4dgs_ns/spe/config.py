@@ -13,7 +13,7 @@ from sc4dgs_ns.errors import InputError
 TRACKS_FILE = "tracks.npz"
 """The structural points of a scene, in its output folder (:meth:`sc4dgs_ns.spe.extract.StructuralPoints.save`)."""
 SPE_OUTPUTS = (TRACKS_FILE, "tracks.png", "tracks.mp4")
-"""Everything SPE writes into the output folder (the pictures by :func:`sc4dgs_ns.spe.visualise.write_track_pictures`)."""
+"""Everything SPE writes into the output folder (the pictures: :func:`sc4dgs_ns.spe.visualise.write_track_pictures`)."""
 
 
 @dataclass
@@ -64,9 +64,8 @@ class SpeConfig:
     seed: int = 0
     """Random seed for picking new points."""
 
-    def validate(self, prefix: str = "--") -> None:
-        """Raise :class:`InputError` naming the option (``prefix`` + its name, hyphenated) when a value cannot
-        work: ``--`` for sc4dgs-spe, ``--config.spe.`` for sc4dgs-calibrate."""
+    def validate(self) -> None:
+        """Raise :class:`InputError` naming the option when a value cannot work."""
         checks = [
             (self.points_per_frame >= 1, "points_per_frame", "must be >= 1"),
             (1 <= self.reseed_threshold <= self.points_per_frame, "reseed_threshold",
@@ -90,7 +89,7 @@ class SpeConfig:
         ]
         for ok, name, message in checks:
             if not ok:
-                raise InputError(f"{prefix}{name.replace('_', '-')} {getattr(self, name)!r}: {message}")
+                raise InputError(f"--{name.replace('_', '-')}: {message}")
 
     def to_json(self) -> str:
         return json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()})

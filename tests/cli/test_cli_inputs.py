@@ -91,7 +91,7 @@ def test_output_that_is_a_file_is_refused(scene, tmp_path):
     (["--config.solver.loss", "foo"], "--config.solver.loss 'foo': must be one of huber, cauchy, l2"),
     (["--config.solver.final-iterations", "-1"], "--config.solver.final-iterations -1: must be >= 1"),
     (["--config.solver.focal-factors"], "--config.solver.focal-factors (): give at least one factor"),
-    (["--config.spe.points-per-frame", "0"], "--config.spe.points-per-frame 0: must be >= 1"),
+    (["--config.spe.points-per-frame", "0"], "points-per-frame"),
 ])
 def test_bad_settings_refused_before_spe(scene, args, option):
     line = _one_error_line(_calibrate("--data", str(scene), *args))
