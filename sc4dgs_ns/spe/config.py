@@ -12,6 +12,8 @@ from sc4dgs_ns.errors import InputError
 
 TRACKS_FILE = "tracks.npz"
 """The structural points of a scene, in its output folder (:meth:`sc4dgs_ns.spe.extract.StructuralPoints.save`)."""
+SPE_OUTPUTS = (TRACKS_FILE, "tracks.png", "tracks.mp4")
+"""Everything SPE writes into the output folder (the pictures: :func:`sc4dgs_ns.spe.visualise.write_track_pictures`)."""
 
 
 @dataclass
@@ -82,6 +84,8 @@ class SpeConfig:
             (self.onnx_overlap >= 1, "onnx_overlap", "must be >= 1"),
             (self.tracker != "cotracker-onnx" or self.onnx_model is not None, "onnx_model",
              "needed with tracker=cotracker-onnx; give the exported CoTracker .onnx file"),
+            (self.onnx_model is None or Path(self.onnx_model).is_file(), "onnx_model",
+             "file not found; give the CoTracker .onnx file exported as in docs/cotracker_onnx.md"),
         ]
         for ok, name, message in checks:
             if not ok:
