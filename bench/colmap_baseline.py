@@ -20,7 +20,8 @@ from PIL import Image
 from rich.console import Console
 from rich.table import Table
 
-from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras, read_colmap_cameras
+from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
+from sc4dgs_ns.cameras_io import read_colmap_model
 
 import bench_calibration as bc
 
@@ -71,7 +72,7 @@ def run_colmap(scene: Path, workdir: Path) -> dict:
     best_dir = work / "best"
     best_dir.mkdir()
     best.write(str(best_dir))
-    pred = read_colmap_cameras(best_dir)
+    pred = read_colmap_model(best_dir)[0]
     row.update(registered=best.num_reg_images(), focal_px=float(pred.fx[0]),
                mean_err_px=float(best.compute_mean_reprojection_error()))
     gt = scene / "gt_transforms.json"

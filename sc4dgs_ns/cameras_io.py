@@ -1,4 +1,5 @@
-"""Read and write camera sets: nerfstudio ``transforms.json`` (c2w, OpenGL axes, per-frame ``time``).
+"""Read and write camera sets: nerfstudio ``transforms.json`` (c2w, OpenGL axes, per-frame ``time``); read COLMAP
+models (cameras and 3D points).
 
 A :class:`CameraSet` holds cameras in the project convention (OpenCV ``w2c``, ``K`` in pixels; see
 :mod:`sc4dgs_ns.geometry`); the OpenGL conversion happens only here, at the file boundary.
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from sc4dgs_ns.errors import InputError
-from sc4dgs_ns.geometry import opencv_w2c_to_opengl_c2w, opengl_c2w_to_opencv_w2c
+from sc4dgs_ns.geometry import make_w2c, normalised_times, opencv_w2c_to_opengl_c2w, opengl_c2w_to_opencv_w2c
 from sc4dgs_ns.io_utils import write_json_atomic
 
 
@@ -91,10 +92,7 @@ def read_transforms_json(path: str | Path) -> CameraSet:
         c2w = np.concatenate([c2w, np.tile([[[0, 0, 0, 1.0]]], (n, 1, 1))], axis=1)
     if c2w.shape != (n, 4, 4):
         raise InputError(f"{path}: transform_matrix must be 4x4 (got shape {c2w.shape[1:]})")
-    if all("time" in f for f in frames):
-        times = np.array([float(f["time"]) for f in frames])
-    else:
-        times = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    times = np.array([float(f["time"]) for f in frames]) if all("time" in f for f in frames) else normalised_times(n)
     known = {"frames", "camera_model", "w", "h", "fl_x", "fl_y", "cx", "cy"}
     width = int(data.get("w", frames[0].get("w", 0)))
     height = int(data.get("h", frames[0].get("h", 0)))
@@ -105,3 +103,36 @@ def read_transforms_json(path: str | Path) -> CameraSet:
         width=width, height=height, file_paths=[str(f.get("file_path", "")) for f in frames],
         times=times.astype(np.float32), extra={k: v for k, v in data.items() if k not in known},
     )
+
+
+def read_colmap_model(path: str | Path) -> tuple[CameraSet, np.ndarray, np.ndarray]:
+    """Cameras and 3D points of a COLMAP model folder (``sparse/0``).
+
+    Returns:
+        the registered images as a :class:`CameraSet` ordered by image name (``file_paths`` = image names, times
+        spread over [0, 1] in that order), the points ``[P, 3]`` and their colours ``[P, 3]`` uint8.
+    """
+    import pycolmap
+
+    path = Path(path)
+    if not (path / "images.bin").exists() and not (path / "images.txt").exists():
+        raise InputError(f"{path}: not a COLMAP model (no images.bin/images.txt); give sparse/0 or transforms.json")
+    try:
+        rec = pycolmap.Reconstruction(str(path))
+    except Exception as exc:  # pycolmap raises plain RuntimeErrors for unreadable models
+        raise InputError(f"{path}: not a readable COLMAP model ({exc}); give sparse/0 or transforms.json") from None
+    images = [im for im in sorted(rec.images.values(), key=lambda im: im.name) if im.has_pose]
+    if not images:
+        raise InputError(f"{path}: the COLMAP model has no registered images")
+    poses = [im.cam_from_world() for im in images]
+    cams = [rec.cameras[im.camera_id] for im in images]
+    cameras = CameraSet(
+        w2c=np.stack([make_w2c(pose.rotation.matrix(), np.asarray(pose.translation)) for pose in poses]),
+        fx=np.array([c.focal_length_x for c in cams]), fy=np.array([c.focal_length_y for c in cams]),
+        cx=np.array([c.principal_point_x for c in cams]), cy=np.array([c.principal_point_y for c in cams]),
+        width=int(cams[0].width), height=int(cams[0].height), file_paths=[im.name for im in images],
+        times=normalised_times(len(images)))
+    points = list(rec.points3D.values())
+    xyz = np.array([p.xyz for p in points], dtype=np.float32).reshape(-1, 3)
+    rgb = np.array([p.color for p in points], dtype=np.uint8).reshape(-1, 3)
+    return cameras, xyz, rgb

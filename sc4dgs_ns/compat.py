@@ -11,12 +11,20 @@ are safe to allow (they only rebuild a scalar from its dtype and raw bytes).
 
 **Videos.** ``ns-render`` writes videos through mediapy, which needs an ``ffmpeg`` executable on PATH; where the
 system has none, :func:`use_bundled_ffmpeg` adds the venv's link to the binary the ``imageio-ffmpeg`` wheel ships.
+
+**Errors.** An uncaught :class:`~sc4dgs_ns.errors.InputError` prints one line (:func:`~sc4dgs_ns.errors.install_excepthook`).
+
+Importing this module changes nothing: :func:`install_hooks` installs all three, and our DataParser calls it when it is
+constructed, i.e. only in a process that works on an sc4dgs run (``ns-train sc4dgs``, ``ns-eval``/``ns-viewer``/
+``ns-render`` on one), never in one that only discovers the plugin (``ns-train nerfacto``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+from sc4dgs_ns.errors import install_excepthook
 
 
 def checkpoint_safe_globals() -> list[tuple[object, str]]:
@@ -48,3 +56,11 @@ def use_bundled_ffmpeg() -> None:
     bin_dir = os.path.dirname(sys.executable)
     if os.access(os.path.join(bin_dir, "ffmpeg"), os.X_OK):
         os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
+
+
+def install_hooks() -> None:
+    """The process-wide changes an sc4dgs run needs: one-line input errors, nerfstudio checkpoints under
+    ``torch.load``'s weights-only default, an ``ffmpeg`` for ``ns-render``. Idempotent."""
+    install_excepthook()
+    register_checkpoint_safe_globals()
+    use_bundled_ffmpeg()

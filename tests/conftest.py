@@ -1,15 +1,29 @@
-"""Shared fixtures: the optional real data beside the checkout, and small generated scenes."""
+"""Shared fixtures: the optional real data beside the checkout, and small generated scenes. Subprocesses (``ns-train``,
+our CLIs) run this checkout's code and see the nerfstudio entry points its ``pyproject.toml`` declares."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import socket
+import tempfile
 from pathlib import Path
 
 import pytest
 
+from plugin_dist import plugin_pythonpath
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("SC4DGS_SHARED_DATA", ROOT.parent / "shared" / "data"))
+_DIST_DIR = Path(tempfile.mkdtemp(prefix="sc4dgs-dist-"))
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    os.environ["PYTHONPATH"] = plugin_pythonpath(_DIST_DIR)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(_DIST_DIR, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json
+from sc4dgs_ns.cameras_io import CameraSet, read_colmap_model, read_transforms_json
 from sc4dgs_ns.errors import InputError
-from sc4dgs_ns.geometry import invert_rigid, make_w2c
+from sc4dgs_ns.geometry import invert_rigid
 
 
 def umeyama_sim3(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
@@ -137,41 +137,13 @@ def camera_metrics(pred: CameraSet, ref: CameraSet) -> CameraMetrics:
     )
 
 
-def read_colmap_cameras(path: str | Path) -> CameraSet:
-    """Cameras of a COLMAP model folder (``sparse/0``), images ordered by name."""
-    import pycolmap
-
-    path = Path(path)
-    if not (path / "images.bin").exists() and not (path / "images.txt").exists():
-        raise InputError(f"{path}: not a COLMAP model (no images.bin/images.txt); give sparse/0 or transforms.json")
-    rec = pycolmap.Reconstruction(str(path))
-    images = sorted(rec.images.values(), key=lambda im: im.name)
-    images = [im for im in images if im.has_pose]
-    if not images:
-        raise InputError(f"{path}: the COLMAP model has no registered images")
-    w2c, fx, fy, cx, cy = [], [], [], [], []
-    for im in images:
-        pose = im.cam_from_world()
-        w2c.append(make_w2c(pose.rotation.matrix(), np.asarray(pose.translation)))
-        cam = rec.cameras[im.camera_id]
-        fx.append(cam.focal_length_x)
-        fy.append(cam.focal_length_y)
-        cx.append(cam.principal_point_x)
-        cy.append(cam.principal_point_y)
-    cam0 = rec.cameras[images[0].camera_id]
-    n = len(images)
-    return CameraSet(w2c=np.stack(w2c), fx=np.array(fx), fy=np.array(fy), cx=np.array(cx), cy=np.array(cy),
-                     width=int(cam0.width), height=int(cam0.height), file_paths=[im.name for im in images],
-                     times=np.linspace(0, 1, n).astype(np.float32) if n > 1 else np.zeros(1, np.float32))
-
-
 def read_cameras(path: str | Path) -> CameraSet:
     """A transforms.json file, or a COLMAP model folder."""
     path = Path(path)
     if path.is_dir():
         if (path / "transforms.json").exists() and not (path / "images.bin").exists():
             return read_transforms_json(path / "transforms.json")
-        return read_colmap_cameras(path)
+        return read_colmap_model(path)[0]
     if path.suffix == ".json":
         return read_transforms_json(path)
     raise InputError(f"{path}: give a transforms.json file or a COLMAP model folder (sparse/0)")

@@ -6,6 +6,10 @@ input content + config) and reads its ``transforms.json`` and ``structural_point
 transforms.json or a COLMAP model) instead. Poses are oriented, centred and scaled as nerfstudio's own parsers do
 (the applied transform is kept in ``dataparser_transform`` / ``dataparser_scale``). Frames alternate between the
 splits: even frames train, odd frames evaluate (the paper's protocol).
+
+This module is what nerfstudio's dataparser discovery imports (entry point ``nerfstudio.dataparser_configs``), in
+every ``ns-*`` process: it imports no solver and changes nothing global; the process-wide hooks
+(:func:`sc4dgs_ns.compat.install_hooks`) are installed when an :class:`Sc4dgsDataParser` is constructed.
 """
 
 from __future__ import annotations
@@ -22,11 +26,10 @@ import torch
 from nerfstudio.cameras.cameras import Cameras, CameraType
 from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
 from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.compat import install_hooks
 from sc4dgs_ns.errors import InputError
-
-REFERENCE_CAMERAS_FILE = "gt_transforms.json"
-"""Reference (ground-truth) cameras of a scene folder, nerfstudio format with ``time`` per frame."""
 
 
 @dataclass
@@ -130,30 +133,20 @@ def _ply_file_path(transforms: Path) -> Optional[Path]:
 def _from_colmap(model_dir: Path, data: Path, cache_dir: Optional[Path]) -> _Scene:
     """A COLMAP model (cameras/images/points3D); images are looked up in the scene's frames by name (a video's
     decoded frames go to ``cache_dir``, default ``<scene>/sc4dgs/``)."""
-    import pycolmap
-
+    from sc4dgs_ns.cameras_io import read_colmap_model
     from sc4dgs_ns.frames import load_frames
     from sc4dgs_ns.geometry import opencv_w2c_to_opengl_c2w
 
-    try:
-        recon = pycolmap.Reconstruction(str(model_dir))
-    except Exception as exc:  # pycolmap raises plain RuntimeErrors for unreadable models
-        raise InputError(f"--reference-cameras {model_dir}: not a COLMAP model ({exc})") from None
+    cameras, xyz, rgb = read_colmap_model(model_dir)
     frames = load_frames(data, cache_dir=cache_dir)
-    by_name = {Path(image.name).stem: image for image in recon.images.values()}
-    missing = [n for n in frames.names if n not in by_name]
+    index = {Path(name).stem: i for i, name in enumerate(cameras.file_paths)}
+    missing = [n for n in frames.names if n not in index]
     if missing:
         raise InputError(f"--reference-cameras {model_dir}: frame {missing[0]} has no registered image")
-    w2c, K = [], []
-    for name in frames.names:
-        image = by_name[name]
-        w2c.append(np.vstack([image.cam_from_world().matrix(), [0, 0, 0, 1.0]]))
-        K.append(recon.cameras[image.camera_id].calibration_matrix())
-    points = list(recon.points3D.values())
-    return _Scene(c2w=opencv_w2c_to_opengl_c2w(np.array(w2c)), K=np.array(K), width=frames.width,
+    order = [index[name] for name in frames.names]
+    return _Scene(c2w=opencv_w2c_to_opengl_c2w(cameras.w2c[order]), K=cameras.K()[order], width=frames.width,
                   height=frames.height, times=frames.times, image_paths=list(frames.image_paths),
-                  points_xyz=np.array([p.xyz for p in points], dtype=np.float32) if points else None,
-                  points_rgb=np.array([p.color for p in points], dtype=np.uint8) if points else None)
+                  points_xyz=xyz if len(xyz) else None, points_rgb=rgb if len(rgb) else None)
 
 
 class Sc4dgsDataParser(DataParser):
@@ -161,6 +154,10 @@ class Sc4dgsDataParser(DataParser):
 
     config: Sc4dgsDataParserConfig
     includes_time: bool = True
+
+    def __init__(self, config: Sc4dgsDataParserConfig) -> None:
+        install_hooks()
+        super().__init__(config=config)
 
     def _load_scene(self) -> _Scene:
         """The cameras and points, computed (or read from the calibration cache) once per parser: nerfstudio asks
@@ -183,6 +180,8 @@ class Sc4dgsDataParser(DataParser):
             return _from_transforms(result.transforms_path, Path(result.output_dir) / PLY_FILE)
         ref = self.config.reference_cameras
         if ref is None:
+            from sc4dgs_ns.frames import REFERENCE_CAMERAS_FILE
+
             ref = (data if data.is_dir() else data.parent) / REFERENCE_CAMERAS_FILE
             if not ref.is_file():
                 raise InputError(f"--data {data}: no {REFERENCE_CAMERAS_FILE} for --use-reference-cameras; "
@@ -213,6 +212,8 @@ class Sc4dgsDataParser(DataParser):
         ``[M, 3, 4]`` (OpenGL) with intrinsics ``K`` ``[M, 3, 3]``, at depths log-uniform in ``depth_range``."""
         from PIL import Image
 
+        from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, unproject_pixels
+
         generator = torch.Generator().manual_seed(self.config.seed)
         cam = torch.randint(0, len(c2w), (num,), generator=generator)  # [P]
         images = torch.stack([torch.from_numpy(np.array(Image.open(p).convert("RGB"))) for p in image_paths])
@@ -220,11 +221,10 @@ class Sc4dgsDataParser(DataParser):
         u = torch.rand(num, generator=generator) * width
         v = torch.rand(num, generator=generator) * height
         near, far = (math.log(max(d, 1e-6)) for d in depth_range)
-        depth = torch.exp(near + (far - near) * torch.rand(num, generator=generator))  # log-uniform
-        # OpenGL camera axes: x right, y up, looking along -z.
-        dirs = torch.stack([(u - K[cam, 0, 2]) / K[cam, 0, 0], -(v - K[cam, 1, 2]) / K[cam, 1, 1],
-                            -torch.ones(num)], dim=-1)  # [P, 3]
-        xyz = (c2w[cam, :3, :3] @ (dirs * depth[:, None])[..., None])[..., 0] + c2w[cam, :3, 3]
+        depth = torch.exp(near + (far - near) * torch.rand(num, generator=generator))  # [P] log-uniform
+        c2w_gl = torch.cat([c2w[cam, :3], torch.tensor([[[0.0, 0.0, 0.0, 1.0]]]).expand(num, 1, 4)], 1)  # [P, 4, 4]
+        uv = torch.stack([u, v], -1)[:, None]  # [P, 1, 2]
+        xyz = unproject_pixels(uv, depth[:, None], opengl_c2w_to_opencv_w2c(c2w_gl), K[cam])[:, 0]  # [P, 3]
         rgb = images[cam, v.long().clamp(max=height - 1), u.long().clamp(max=width - 1)]  # [P, 3]
         return xyz, rgb
 
@@ -274,21 +274,19 @@ class Sc4dgsDataParser(DataParser):
                 [scene.image_paths[i] for i in train_ids], self._depth_range(c2w_train, xyz))
             xyz, rgb = torch.cat([xyz, extra_xyz]), torch.cat([rgb, extra_rgb])
 
-        image_paths = [scene.image_paths[i] for i in frame_ids]
-        # the images/ + masks/ layout (the only one whose mask files sit beside the frames under the same stems)
-        motion_masks = [p.parent.parent / "masks" / f"{p.stem}.png" for p in image_paths if p.parent.name == "images"]
         aabb = self.config.scene_scale
         return DataparserOutputs(
-            image_filenames=image_paths,
+            image_filenames=[scene.image_paths[i] for i in frame_ids],
             cameras=cameras,
             scene_box=SceneBox(aabb=torch.tensor([[-aabb] * 3, [aabb] * 3], dtype=torch.float32)),
             dataparser_transform=transform,
             dataparser_scale=scale,
-            metadata={
-                "points3D_xyz": xyz,
-                "points3D_rgb": rgb,
-                "frame_ids": frame_ids.tolist(),
-                "motion_mask_filenames": motion_masks if len(motion_masks) == len(image_paths)
-                and all(p.is_file() for p in motion_masks) else None,
-            },
+            metadata={"points3D_xyz": xyz, "points3D_rgb": rgb},  # splatfacto's seed points
         )
+
+
+sc4dgs_dataparser = DataParserSpecification(
+    config=Sc4dgsDataParserConfig(),
+    description="Monocular video of a dynamic scene, self-calibrated by SC-4DGS (no poses or intrinsics needed).",
+)
+"""The ``sc4dgs-data`` DataParser (entry point ``nerfstudio.dataparser_configs``)."""

@@ -1,9 +1,4 @@
-"""Structural points extraction (SPE, the paper's Algorithm 1): candidates, point trackers, extraction ->
-``tracks.npz``, and pictures of the result."""
-
-from sc4dgs_ns.spe.config import SpeConfig
-from sc4dgs_ns.spe.extract import StructuralPoints, extract_structural_points, run_spe
-from sc4dgs_ns.spe.trackers import LucasKanadeTracker, OnnxCoTracker, Tracker, make_tracker
-
-__all__ = ["LucasKanadeTracker", "OnnxCoTracker", "SpeConfig", "StructuralPoints", "Tracker",
-           "extract_structural_points", "make_tracker", "run_spe"]
+"""Structural points extraction (SPE, the paper's Algorithm 1): candidates (:mod:`~sc4dgs_ns.spe.candidates`),
+point trackers (:mod:`~sc4dgs_ns.spe.trackers`), extraction -> ``tracks.npz`` (:mod:`~sc4dgs_ns.spe.extract`), and
+pictures of the result (:mod:`~sc4dgs_ns.spe.visualise`). Settings live in :mod:`~sc4dgs_ns.spe.config`, which
+imports no tracker, so that importing the settings stays light (nerfstudio's dataparser discovery does)."""

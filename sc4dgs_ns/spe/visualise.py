@@ -4,6 +4,7 @@ sheet ``tracks.png`` and a video ``tracks.mp4``."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -11,7 +12,9 @@ import numpy as np
 from sc4dgs_ns.frames import Frames
 from sc4dgs_ns.geometry import to_opencv_pixels
 from sc4dgs_ns.io_utils import atomic_path
-from sc4dgs_ns.spe.extract import StructuralPoints
+
+if TYPE_CHECKING:  # extract.py draws its pictures with this module: no import back at run time
+    from sc4dgs_ns.spe.extract import StructuralPoints
 
 TRAIL_FRAMES = 6
 SUBPIXEL_BITS = 4  # cv2 drawing with fractional coordinates
@@ -21,7 +24,7 @@ HUE_TABLE = cv2.cvtColor(np.stack([np.arange(180, dtype=np.uint8), np.full(180, 
                                     np.full(180, 255, np.uint8)], axis=-1)[None], cv2.COLOR_HSV2RGB)[0]  # [180, 3]
 
 
-def id_colours(ids: np.ndarray) -> np.ndarray:
+def id_colors(ids: np.ndarray) -> np.ndarray:
     """A distinct, stable colour per id: ``[P]`` int -> ``[P, 3]`` uint8 RGB (golden-ratio hues)."""
     hue = ((np.asarray(ids, dtype=np.float64) * 0.6180339887) % 1.0 * 180).astype(np.int64)  # OpenCV hue 0..179
     return HUE_TABLE[hue]
@@ -41,17 +44,17 @@ def draw_frame(frames: Frames, points: StructuralPoints, index: int, radius_px: 
     ids = points.point_ids[index]
     valid = ids >= 0
     ids, xy = ids[valid], points.points_2d[index][valid]
-    colours = id_colours(ids)
+    colors = id_colors(ids)
     history = [dict(zip(points.point_ids[f].tolist(), points.points_2d[f])) for f in
                range(max(0, index - TRAIL_FRAMES), index)]
-    for pid, p, colour in zip(ids.tolist(), xy, colours.tolist()):
+    for pid, p, color in zip(ids.tolist(), xy, colors.tolist()):
         trail = [h[pid] for h in history if pid in h] + [p]
         if len(trail) > 1:
-            cv2.polylines(img, [_fixed_point(np.asarray(trail))[:, None]], False, colour, 1, cv2.LINE_AA,
+            cv2.polylines(img, [_fixed_point(np.asarray(trail))[:, None]], False, color, 1, cv2.LINE_AA,
                           shift=SUBPIXEL_BITS)
         centre = tuple(_fixed_point(p).tolist())
         cv2.circle(img, centre, (radius_px + 1) << SUBPIXEL_BITS, (0, 0, 0), -1, cv2.LINE_AA, shift=SUBPIXEL_BITS)
-        cv2.circle(img, centre, radius_px << SUBPIXEL_BITS, colour, -1, cv2.LINE_AA, shift=SUBPIXEL_BITS)
+        cv2.circle(img, centre, radius_px << SUBPIXEL_BITS, color, -1, cv2.LINE_AA, shift=SUBPIXEL_BITS)
     return img
 
 

@@ -59,11 +59,10 @@ def test_random_seed_points_lie_in_front_of_the_cameras(tiny_scene):
     assert torch.equal(again.metadata["points3D_xyz"], xyz)  # seeded
 
 
-def test_motion_masks_are_listed(tiny_scene):
+def test_metadata_holds_the_seed_points_only(tiny_scene):
     train = _outputs(tiny_scene, "train")
-    masks = train.metadata["motion_mask_filenames"]
-    assert [m.stem for m in masks] == [p.stem for p in train.image_filenames]
-    assert train.mask_filenames is None  # motion masks are not nerfstudio loss masks
+    assert set(train.metadata) == {"points3D_xyz", "points3D_rgb"}  # what splatfacto reads
+    assert train.mask_filenames is None  # the scene's motion masks are not nerfstudio loss masks
 
 
 def test_missing_data_is_an_input_error(tmp_path):

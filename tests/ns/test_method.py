@@ -1,23 +1,56 @@
-"""Registration with nerfstudio: ns-train lists and documents sc4dgs, the plugin imports fast, bad --data is one line."""
+"""Registration with nerfstudio: ns-train lists and documents sc4dgs, discovering the plugin loads no solver and
+changes no global hook (those come with our DataParser), bad --data is one line."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from plugin_dist import declared_entry_points, plugin_pythonpath
+
 BIN = Path(sys.executable).parent
-MAX_PLUGIN_IMPORT_S = 2.0
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # tests/conftest.py: PYTHONPATH has this checkout and its entry points
+DISCOVERY_MODULES = {"sc4dgs_ns", "sc4dgs_ns.ns", "sc4dgs_ns.ns.dataparser", "sc4dgs_ns.calib",
+                     "sc4dgs_ns.calib.config", "sc4dgs_ns.spe", "sc4dgs_ns.spe.config", "sc4dgs_ns.errors",
+                     "sc4dgs_ns.compat"}
+"""Everything of ours that importing the DataParser (nerfstudio's dataparser discovery) may load: settings, no solver."""
+NERFSTUDIO_DATAPARSER_IMPORTS = ("nerfstudio.cameras.cameras", "nerfstudio.data.dataparsers.base_dataparser",
+                                 "nerfstudio.data.scene_box", "nerfstudio.plugins.registry_dataparser")
+"""What ns/dataparser.py imports of nerfstudio (loaded before ours, so that only our own additions are compared)."""
+PROBE = """
+import json, os, sys
+import torch
 
+def hooks():
+    names = [g[1] if isinstance(g, tuple) else f"{g.__module__}.{g.__qualname__}"
+             for g in torch.serialization.get_safe_globals()]
+    hook = sys.excepthook
+    return {"excepthook": f"{hook.__module__}.{hook.__qualname__}", "safe_globals": sorted(names),
+            "path": os.environ.get("PATH", "")}
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # conftest.py registers the presets
+before, loaded = hooks(), set(sys.modules)
+%s
+print("PROBE" + json.dumps({"before": before, "after": hooks(), "new_modules": sorted(set(sys.modules) - loaded)}))
+"""
+"""A subprocess that runs the given code and reports the global hooks before and after it, and the modules it loaded."""
 
 
 def _run(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     return subprocess.run([str(BIN / args[0]), *args[1:]], capture_output=True, text=True, env=ENV,
                           timeout=timeout)
+
+
+def _probe(code: str, env: dict | None = None) -> dict:
+    result = subprocess.run([sys.executable, "-c", PROBE % code], capture_output=True, text=True,
+                            env=env or ENV, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return json.loads(next(line for line in result.stdout.splitlines() if line.startswith("PROBE"))[5:])
 
 
 def test_ns_train_lists_the_methods_and_documents_sc4dgs():
@@ -32,35 +65,69 @@ def test_ns_train_lists_the_methods_and_documents_sc4dgs():
         assert option in flat, option
 
 
-def _top_level_cumulative_us(importtime_log: str, prefix: str) -> int:
-    """Sum of the cumulative import times of ``prefix`` modules not imported by another ``prefix`` module."""
-    entries = []  # (depth, name, cumulative_us), children listed before their parent
-    for line in importtime_log.splitlines():
-        match = re.match(r"import time:\s+\d+ \|\s+(\d+) \|( *)(\S+)", line)
-        if match:
-            entries.append((len(match.group(2)) // 2, match.group(3), int(match.group(1))))
-    total = 0
-    for i, (depth, name, cumulative) in enumerate(entries):
-        if not name.startswith(prefix):
-            continue
-        parent = next((n for d, n, _ in entries[i + 1:] if d < depth), "")
-        if not parent.startswith(prefix):
-            total += cumulative
-    return total
-
-
-def test_plugin_adds_little_to_ns_train_startup():
-    code = ("import time, nerfstudio.configs.method_configs; import sc4dgs_ns.ns.method as m; "
-            "t = time.perf_counter(); m._sc4dgs(); m._sc4dgs_long(); m._sc4dgs_cpu_smoke(); "
-            "print(time.perf_counter() - t)")
-    result = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True, text=True,
-                            env=ENV, timeout=180)
+def test_entry_points_name_the_specs():
+    entries = declared_entry_points()
+    assert entries["nerfstudio.dataparser_configs"] == {"sc4dgs-data": "sc4dgs_ns.ns.dataparser:sc4dgs_dataparser"}
+    methods = ", ".join(f"{name!r}: m.{value.split(':')[1]}.config.method_name"
+                        for name, value in entries["nerfstudio.method_configs"].items())
+    code = ("import nerfstudio.configs.method_configs as nc, sc4dgs_ns.ns.method as m; "
+            f"print(json.dumps({{{methods}}})); print(json.dumps(sorted(nc.all_methods)))")
+    result = subprocess.run([sys.executable, "-c", "import json; " + code], capture_output=True, text=True, env=ENV,
+                            timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
-    import_s = _top_level_cumulative_us(result.stderr, "sc4dgs_ns") / 1e6
-    build_s = float(result.stdout.strip().splitlines()[-1])
-    print(f"plugin import {import_s:.3f} s + method configs {build_s:.3f} s")
-    assert import_s > 0  # the plugin was found and imported through nerfstudio's entry points
-    assert import_s + build_s < MAX_PLUGIN_IMPORT_S
+    names, registered = (json.loads(line) for line in result.stdout.splitlines()[-2:])
+    assert all(name == method for name, method in names.items())  # the entry point's name is the method's
+    assert set(names) <= set(registered)
+
+
+def test_importing_the_dataparser_loads_no_solver_and_changes_no_hook():
+    report = _probe(f"import {', '.join(NERFSTUDIO_DATAPARSER_IMPORTS)}\n"
+                    "loaded = set(sys.modules)\n"
+                    "import sc4dgs_ns.ns.dataparser")
+    assert report["after"] == report["before"]
+    assert set(report["new_modules"]) <= DISCOVERY_MODULES, sorted(set(report["new_modules"]) - DISCOVERY_MODULES)
+
+
+def test_constructing_the_dataparser_installs_the_hooks(tmp_path):
+    report = _probe("from sc4dgs_ns.ns.dataparser import Sc4dgsDataParserConfig\n"
+                    "before = hooks()\n"
+                    f"Sc4dgsDataParserConfig(data={str(tmp_path)!r}).setup()")
+    assert report["after"]["excepthook"] == "sc4dgs_ns.errors._excepthook"
+    assert "numpy.dtype" in set(report["after"]["safe_globals"]) - set(report["before"]["safe_globals"])
+
+
+@pytest.mark.slow
+def test_ns_train_nerfacto_help_is_as_without_the_plugin(tmp_path):
+    """The same exit status, hooks and modules of nerfstudio with the plugin's entry points as without them; the
+    plugin adds its light modules and the ``sc4dgs-data`` choice of nerfstudio's dataparser list only."""
+    code = ("from nerfstudio.scripts.train import entrypoint\n"
+            "sys.argv = ['ns-train', 'nerfacto', '--help']\n"
+            "try:\n    entrypoint()\nexcept SystemExit as exc:\n    assert exc.code == 0, exc.code")
+    runs = {}
+    for with_plugin in (True, False):
+        env = {**ENV, "PYTHONPATH": plugin_pythonpath(tmp_path / str(with_plugin), with_plugin)}
+        runs[with_plugin] = _probe(code, env)
+    plugin, plain = runs[True], runs[False]
+    added = set(plugin["new_modules"]) - set(plain["new_modules"])
+    assert {m for m in added if not m.startswith("sc4dgs_ns")} == set()
+    ours = {m for m in added if m.startswith("sc4dgs_ns.")}
+    assert not {m for m in ours if m.startswith(("sc4dgs_ns.calib.", "sc4dgs_ns.spe."))} - DISCOVERY_MODULES
+    assert "sc4dgs_ns.ns.method" in ours  # the plugin was discovered
+    assert plugin["after"]["excepthook"] == plain["after"]["excepthook"]
+    assert plugin["after"]["safe_globals"] == plain["after"]["safe_globals"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(re.search(r"^use_bundled_ffmpeg\(\)", (Path(__file__).parents[2] / "sc4dgs_ns/model/"
+                                                          "sc4dgs_model.py").read_text(), re.M) is not None,
+                   reason="sc4dgs_ns/model/sc4dgs_model.py calls use_bundled_ffmpeg() at import", strict=True)
+def test_ns_train_nerfacto_help_keeps_path(tmp_path):
+    code = ("from nerfstudio.scripts.train import entrypoint\n"
+            "sys.argv = ['ns-train', 'nerfacto', '--help']\n"
+            "try:\n    entrypoint()\nexcept SystemExit:\n    pass")
+    env = {**ENV, "PYTHONPATH": plugin_pythonpath(tmp_path, with_plugin=True)}
+    report = _probe(code, env)
+    assert report["after"]["path"] == report["before"]["path"]
 
 
 def test_bad_data_is_one_line_and_non_zero(tmp_path):

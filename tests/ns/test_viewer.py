@@ -25,8 +25,7 @@ from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene
 from sc4dgs_ns.synth.ground_truth import GroundTruth, load_ground_truth
 
-sys.path.insert(0, str(Path(__file__).parent))
-from viser_client import ViserClient  # noqa: E402
+from viser_client import ViserClient
 
 pytestmark = pytest.mark.slow
 
@@ -70,13 +69,13 @@ def _write_reference_model(gt: GroundTruth, folder: Path) -> Path:
     keep = np.isfinite(depth)
     uv, depth = uv[keep], depth[keep]
     points = unproject_pixels(uv, depth, gt.w2c[0], gt.K)  # [P, 3]
-    colours = gt.image(0)[uv[:, 1].astype(int), uv[:, 0].astype(int)]  # [P, 3]
+    colors = gt.image(0)[uv[:, 1].astype(int), uv[:, 0].astype(int)]  # [P, 3]
     num = len(points)
     obs = Observations(frame=np.repeat([0, 1], num), point=np.tile(np.arange(num), 2), uv=np.concatenate([uv, uv]),
                        num_frames=len(gt), num_points=num)
     names = [Path(p).name for p in gt.cameras.file_paths]
     return write_colmap_model(folder, gt.cameras, names, obs, np.ones(2 * num, bool), points, np.ones(num, bool),
-                              colours)
+                              colors)
 
 
 @pytest.fixture(scope="module")

@@ -11,12 +11,12 @@ def blob_texture(height: int, width: int, seed: int = 0, num_shapes: int = 300) 
     rng = np.random.default_rng(seed)
     img = np.full((height, width, 3), 128, dtype=np.uint8)
     for _ in range(num_shapes):
-        colour = tuple(int(c) for c in rng.integers(0, 256, 3))
+        color = tuple(int(c) for c in rng.integers(0, 256, 3))
         x, y = int(rng.integers(0, width)), int(rng.integers(0, height))
         if rng.random() < 0.5:
-            cv2.circle(img, (x, y), int(rng.integers(3, 15)), colour, -1, cv2.LINE_AA)
+            cv2.circle(img, (x, y), int(rng.integers(3, 15)), color, -1, cv2.LINE_AA)
         else:
-            cv2.rectangle(img, (x, y), (x + int(rng.integers(4, 25)), y + int(rng.integers(4, 25))), colour, -1)
+            cv2.rectangle(img, (x, y), (x + int(rng.integers(4, 25)), y + int(rng.integers(4, 25))), color, -1)
     return cv2.GaussianBlur(img, (0, 0), 1.0)
 
 

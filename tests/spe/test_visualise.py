@@ -10,7 +10,7 @@ import numpy as np
 from sc4dgs_ns.frames import Frames
 from sc4dgs_ns.geometry import normalised_times
 from sc4dgs_ns.spe.extract import StructuralPoints
-from sc4dgs_ns.spe.visualise import draw_frame, id_colours, write_track_pictures
+from sc4dgs_ns.spe.visualise import draw_frame, id_colors, write_track_pictures
 
 
 def small_case(n: int = 5) -> tuple[Frames, StructuralPoints]:
@@ -29,18 +29,18 @@ def small_case(n: int = 5) -> tuple[Frames, StructuralPoints]:
     return frames, points
 
 
-def test_id_colours_are_stable_and_distinct() -> None:
-    colours = id_colours(np.arange(50))
-    assert colours.shape == (50, 3) and colours.dtype == np.uint8
-    np.testing.assert_array_equal(id_colours(np.array([7])), colours[7:8])
-    assert len({tuple(c) for c in colours.tolist()}) > 40
+def test_id_colors_are_stable_and_distinct() -> None:
+    colors = id_colors(np.arange(50))
+    assert colors.shape == (50, 3) and colors.dtype == np.uint8
+    np.testing.assert_array_equal(id_colors(np.array([7])), colors[7:8])
+    assert len({tuple(c) for c in colors.tolist()}) > 40
 
 
-def test_draw_frame_marks_points_in_their_colour_and_tints_the_mask() -> None:
+def test_draw_frame_marks_points_in_their_color_and_tints_the_mask() -> None:
     frames, points = small_case()
     img = draw_frame(frames, points, 2)
     np.testing.assert_array_equal(img[int(points.points_2d[2, 0, 1]), int(points.points_2d[2, 0, 0])],
-                                  id_colours(np.array([0]))[0])
+                                  id_colors(np.array([0]))[0])
     assert img[5, 5, 0] > img[5, 5, 1]  # moving area tinted red
     np.testing.assert_array_equal(img[45, 60], frames.rgb[2, 45, 60])  # elsewhere untouched
 

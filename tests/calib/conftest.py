@@ -1,6 +1,0 @@
-"""Calibration tests import the synthetic-track generator beside them."""
-
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).parent))
