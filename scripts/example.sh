@@ -8,7 +8,7 @@ OUT=${SC4DGS_EXAMPLE_DIR:-example}
 if .venv/bin/python -c "import torch, sys; sys.exit(not torch.cuda.is_available())"; then
   METHOD=sc4dgs; ITERS=${SC4DGS_EXAMPLE_ITERS:-7000}
 else
-  METHOD=sc4dgs-cpu-smoke; ITERS=${SC4DGS_EXAMPLE_ITERS:-300}  # a few minutes on a CPU; see configs/README.md
+  METHOD=sc4dgs-cpu-smoke; ITERS=${SC4DGS_EXAMPLE_ITERS:-300}  # a few minutes on a CPU; see sc4dgs_ns/configs/README.md
 fi
 SCENE="$OUT/orbit"
 

@@ -101,10 +101,17 @@ def flatten(overrides: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
 
 def presets_table(presets: List[Preset]) -> str:
     """The Markdown table of ``sc4dgs_ns/configs/README.md``: one row per preset with every setting it changes."""
-    rows = ["| preset | for | steps | settings over the defaults |", "| --- | --- | --- | --- |"]
+    rows = ["| preset | for | steps | settings over the defaults, as `ns-train` options |", "| --- | --- | --- | --- |"]
     for preset in presets:
         flat = flatten(preset.config)
         steps = flat.pop("max_num_iterations")
-        settings = ", ".join(f"`{k}={list(v) if isinstance(v, tuple) else v}`" for k, v in flat.items())
+        settings = ", ".join(f"`--{key.replace('_', '-')} {_cli_value(value)}`" for key, value in flat.items())
         rows.append(f"| `{preset.method}` | {preset.data} | {steps} | {settings} |")
     return "\n".join(rows)
+
+
+def _cli_value(value: Any) -> str:
+    """A preset value as ``ns-train`` (tyro) takes it on the command line."""
+    if isinstance(value, (list, tuple)):
+        return " ".join(str(v) for v in value)
+    return str(value)

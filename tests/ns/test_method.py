@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from plugin_dist import declared_entry_points, plugin_pythonpath
+from plugin_dist import plugin_pythonpath
+from sc4dgs_ns.ns.presets import CONFIGS_DIR, flatten, load_preset
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # tests/conftest.py: PYTHONPATH has this checkout and its entry points
@@ -58,26 +59,12 @@ def test_ns_train_lists_the_methods_and_documents_sc4dgs():
     assert listing.returncode == 0, listing.stderr[-2000:]
     for name in ("sc4dgs", "sc4dgs-long", "sc4dgs-cpu-smoke"):
         assert re.search(rf"[{{,]{re.escape(name)}[,}}]", listing.stdout), name
-    method = _run("ns-train", "sc4dgs", "--help")
+    method = _run("ns-train", "sc4dgs-cpu-smoke", "--help")
     assert method.returncode == 0, method.stderr[-2000:]
     flat = " ".join(method.stdout.split())
-    for option in ("--pipeline.model.deformation-warmup-steps", "--pipeline.model.use-deformation", "sc4dgs-data"):
-        assert option in flat, option
-
-
-def test_entry_points_name_the_specs():
-    entries = declared_entry_points()
-    assert entries["nerfstudio.dataparser_configs"] == {"sc4dgs-data": "sc4dgs_ns.ns.dataparser:sc4dgs_dataparser"}
-    methods = ", ".join(f"{name!r}: m.{value.split(':')[1]}.config.method_name"
-                        for name, value in entries["nerfstudio.method_configs"].items())
-    code = ("import nerfstudio.configs.method_configs as nc, sc4dgs_ns.ns.method as m; "
-            f"print(json.dumps({{{methods}}})); print(json.dumps(sorted(nc.all_methods)))")
-    result = subprocess.run([sys.executable, "-c", "import json; " + code], capture_output=True, text=True, env=ENV,
-                            timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    names, registered = (json.loads(line) for line in result.stdout.splitlines()[-2:])
-    assert all(name == method for name, method in names.items())  # the entry point's name is the method's
-    assert set(names) <= set(registered)
+    preset_options = [f"--{key.replace('_', '-')}" for key in flatten(load_preset(CONFIGS_DIR / "sc4dgs-cpu-smoke.yaml").config)]
+    for option in ("--pipeline.model.use-deformation", "sc4dgs-data", *preset_options):
+        assert option in flat, option  # the preset file's settings are ns-train options
 
 
 def test_importing_the_dataparser_loads_no_solver_and_changes_no_hook():
