@@ -1,4 +1,4 @@
-"""After ``scripts/install.sh``: the pinned stack imports, OpenCV is the contrib build, and our weights are present."""
+"""After ``scripts/install.sh``: the pinned stack imports, the plugin is registered and our weights are present."""
 
 from __future__ import annotations
 
@@ -9,20 +9,11 @@ import numpy as np
 import torch
 
 
-def test_opencv_contrib_modules():
-    assert cv2.__version__ == "4.10.0"
-    bar = np.zeros((24, 24), np.uint8)
-    bar[4:20, 9:15] = 255  # a 6 px wide vertical bar
-    skeleton = cv2.ximgproc.thinning(bar)
-    assert 0 < np.count_nonzero(skeleton) < np.count_nonzero(bar) / 3  # thinned to a ~1 px line
-    assert callable(cv2.optflow.calcOpticalFlowSparseToDense)
-    assert callable(cv2.optflow.calcOpticalFlowDenseRLOF)
-
-
 def test_pinned_versions_import():
     import gsplat
     import nerfstudio  # noqa: F401
 
+    assert cv2.__version__ == "4.10.0"  # nerfstudio's opencv-python-headless pin (we use no contrib module)
     assert gsplat.__version__ == "1.4.0"
     assert version("nerfstudio") == "1.1.5"
     assert torch.__version__ >= "2.6"

@@ -1,1 +1,2 @@
-"""Image metrics: PSNR, SSIM and LPIPS (offline AlexNet weights)."""
+"""Image metrics: the offline LPIPS (genuine v0.1 AlexNet weights, no download) that ns-eval reports beside
+splatfacto's PSNR and SSIM (torchmetrics)."""

@@ -1,4 +1,4 @@
-"""Fixtures for image-metric tests: the IQA reference pairs of ``../shared/data/iqa-reference`` (TID2013)."""
+"""Fixtures for the LPIPS tests: the IQA reference pairs of ``../shared/data/iqa-reference`` (TID2013)."""
 
 from __future__ import annotations
 
