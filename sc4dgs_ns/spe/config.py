@@ -14,6 +14,13 @@ TRACKS_FILE = "tracks.npz"
 """The structural points of a scene, in its output folder (:meth:`sc4dgs_ns.spe.extract.StructuralPoints.save`)."""
 
 
+def spe_option(name: str) -> str:
+    """The command-line flags of the :class:`SpeConfig` field ``name`` in each tool that takes it."""
+    flag = name.replace("_", "-")
+    return (f"--{flag} (sc4dgs-spe) / --config.spe.{flag} (sc4dgs-calibrate) / "
+            f"sc4dgs-data --calibration.spe.{flag} (ns-train)")
+
+
 @dataclass
 class SpeConfig:
     """Structural points extraction (the paper's Algorithm 1)."""
@@ -85,7 +92,7 @@ class SpeConfig:
         ]
         for ok, name, message in checks:
             if not ok:
-                raise InputError(f"--{name.replace('_', '-')}: {message}")
+                raise InputError(f"{spe_option(name)}: {message}")
 
     def to_json(self) -> str:
         return json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()})
