@@ -7,5 +7,5 @@ install:
 example: install
 	bash scripts/example.sh
 
-test: install
-	bash scripts/test.sh
+test: install  # the fast tests; .ci/run runs all of them (and ruff)
+	bash scripts/test.sh -m "not slow"

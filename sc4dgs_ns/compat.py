@@ -12,7 +12,8 @@ are safe to allow (they only rebuild a scalar from its dtype and raw bytes).
 **Videos.** ``ns-render`` writes videos through mediapy, which needs an ``ffmpeg`` executable on PATH; where the
 system has none, :func:`use_bundled_ffmpeg` adds the venv's link to the binary the ``imageio-ffmpeg`` wheel ships.
 
-**Errors.** An uncaught :class:`~sc4dgs_ns.errors.InputError` prints one line (:func:`~sc4dgs_ns.errors.install_excepthook`).
+**Errors.** An uncaught :class:`~sc4dgs_ns.errors.InputError` prints one line
+(:func:`~sc4dgs_ns.errors.install_excepthook`).
 
 Importing this module changes nothing: :func:`install_hooks` installs all three, and our DataParser calls it when it is
 constructed, i.e. only in a process that works on an sc4dgs run (``ns-train sc4dgs``, ``ns-eval``/``ns-viewer``/

@@ -20,7 +20,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # tests/conftest.py: PYTHONPATH ha
 DISCOVERY_MODULES = {"sc4dgs_ns", "sc4dgs_ns.ns", "sc4dgs_ns.ns.dataparser", "sc4dgs_ns.calib",
                      "sc4dgs_ns.calib.config", "sc4dgs_ns.spe", "sc4dgs_ns.spe.config", "sc4dgs_ns.errors",
                      "sc4dgs_ns.compat"}
-"""Everything of ours that importing the DataParser (nerfstudio's dataparser discovery) may load: settings, no solver."""
+"""Everything of ours that importing the DataParser (nerfstudio's dataparser discovery) may load: no solver."""
 NERFSTUDIO_DATAPARSER_IMPORTS = ("nerfstudio.cameras.cameras", "nerfstudio.data.dataparsers.base_dataparser",
                                  "nerfstudio.data.scene_box", "nerfstudio.plugins.registry_dataparser")
 """What ns/dataparser.py imports of nerfstudio (loaded before ours, so that only our own additions are compared)."""
@@ -62,7 +62,8 @@ def test_ns_train_lists_the_methods_and_documents_sc4dgs():
     method = _run("ns-train", "sc4dgs-cpu-smoke", "--help")
     assert method.returncode == 0, method.stderr[-2000:]
     flat = " ".join(method.stdout.split())
-    preset_options = [f"--{key.replace('_', '-')}" for key in flatten(load_preset(CONFIGS_DIR / "sc4dgs-cpu-smoke.yaml").config)]
+    preset = load_preset(CONFIGS_DIR / "sc4dgs-cpu-smoke.yaml")
+    preset_options = [f"--{key.replace('_', '-')}" for key in flatten(preset.config)]
     for option in ("--pipeline.model.use-deformation", "sc4dgs-data", *preset_options):
         assert option in flat, option  # the preset file's settings are ns-train options
 
