@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 import subprocess
 import sys
@@ -126,20 +127,25 @@ def test_registration_is_idempotent_and_not_blanket(clean_safe_globals):
     assert len(once) == len(checkpoint_safe_globals())
 
 
-def test_import_and_registration_are_cheap():
+def test_import_changes_nothing_and_loads_nothing_heavy():
+    """Importing compat (the DataParser does) neither installs a hook nor loads nerfstudio & co.; install_hooks does."""
     code = (
-        "import sys, time, torch\n"
-        "t0 = time.perf_counter()\n"
-        "from sc4dgs_ns.compat import register_checkpoint_safe_globals\n"
-        "register_checkpoint_safe_globals()\n"
-        "elapsed = time.perf_counter() - t0\n"
+        "import json, os, sys, torch\n"
+        "def state():\n"
+        "    return [f'{sys.excepthook.__module__}.{sys.excepthook.__qualname__}', os.environ['PATH'],\n"
+        "            len(torch.serialization.get_safe_globals())]\n"
+        "before = state()\n"
+        "from sc4dgs_ns.compat import install_hooks\n"
+        "imported = state()\n"
         "heavy = [m for m in ('nerfstudio', 'torchvision', 'torchmetrics', 'gsplat', 'cv2') if m in sys.modules]\n"
-        "print(elapsed, heavy)\n"
+        "install_hooks()\n"
+        "print(json.dumps([before, imported, state(), heavy]))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    out = result.stdout.split(maxsplit=1)
-    assert float(out[0]) < 0.05
-    assert out[1].strip() == "[]"
+    before, imported, installed, heavy = json.loads(result.stdout.splitlines()[-1])
+    assert imported == before and heavy == []
+    assert installed[0] == "sc4dgs_ns.errors._excepthook"
+    assert installed[2] == before[2] + len(checkpoint_safe_globals())
 
 
 def test_bundled_ffmpeg_used_when_none_on_path(monkeypatch):

@@ -197,6 +197,7 @@ def _gt_errors(orbit_scene: Path, points: StructuralPoints):
     return gt, frame, ids, uv, np.array(reprojection), np.array(identity), np.array(on_edge)
 
 
+@pytest.mark.slow  # the 320x240x60 orbit scene takes over a minute to render on 2 cores
 def test_orbit_accuracy_and_structure(orbit_scene: Path, orbit_points) -> None:
     frames, points = orbit_points
     gt, frame, ids, uv, reprojection, identity, on_edge = _gt_errors(orbit_scene, points)
