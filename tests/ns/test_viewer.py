@@ -3,7 +3,6 @@ slider, and the rendered frames change where the object moved while the rest of 
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import re
 import socket
@@ -52,13 +51,9 @@ time's (the trained model gives ~0.5-0.6)."""
 
 
 def _env() -> dict:
-    """Environment of the nerfstudio subprocesses: one thread, wide unwrapped console, and the sc4dgs presets
-    through nerfstudio's environment variable where the installed entry points lack them."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200", "PYTHONUNBUFFERED": "1"}
-    registered = {ep.value for ep in importlib.metadata.entry_points(group="nerfstudio.method_configs")}
-    if "sc4dgs_ns.ns.method:sc4dgs_cpu_smoke_method" not in registered:
-        env["NERFSTUDIO_METHOD_CONFIGS"] = "sc4dgs-cpu-smoke=sc4dgs_ns.ns.method:sc4dgs_cpu_smoke_method"
-    return env
+    """Environment of the nerfstudio subprocesses: one thread, wide unwrapped console (the sc4dgs presets are
+    registered through tests/conftest.py's PYTHONPATH)."""
+    return {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200", "PYTHONUNBUFFERED": "1"}
 
 
 def _write_reference_model(gt: GroundTruth, folder: Path) -> Path:
