@@ -41,3 +41,30 @@ def test_errors_name_the_file(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(InputError, match="bad.json"):
         read_transforms_json(bad)
+
+
+def test_colmap_model_round_trip(tmp_path):
+    from sc4dgs_ns.calib.export import write_colmap_model
+    from sc4dgs_ns.calib.optimise import Observations
+    from sc4dgs_ns.cameras_io import read_colmap_model
+
+    cams = _cameras(n=4)
+    names = ["c.png", "a.png", "d.png", "b.png"]  # read back in name order
+    points = np.random.default_rng(1).normal(size=(3, 3))  # [P, 3]
+    uv, _ = g.project_points(points[None], cams.w2c, cams.K())  # [N, P, 2]
+    obs = Observations(frame=np.repeat(np.arange(4), 3), point=np.tile(np.arange(3), 4), uv=uv.reshape(-1, 2),
+                       num_frames=4, num_points=3)
+    colors = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
+    write_colmap_model(tmp_path / "sparse", cams, names, obs, np.ones(12, bool), points, np.ones(3, bool), colors)
+    back, xyz, rgb = read_colmap_model(tmp_path / "sparse")
+    order = np.argsort(names)
+    assert back.file_paths == sorted(names)
+    np.testing.assert_allclose(back.w2c, cams.w2c[order], atol=1e-9)
+    np.testing.assert_allclose(back.K(), cams.K()[order])
+    np.testing.assert_array_equal(back.times, g.normalised_times(4))
+    by_x = np.argsort(xyz[:, 0])  # COLMAP keeps its own point order
+    np.testing.assert_allclose(xyz[by_x], points[np.argsort(points[:, 0])], atol=1e-6)
+    np.testing.assert_array_equal(rgb[by_x], colors[np.argsort(points[:, 0])])
+    assert xyz.dtype == np.float32 and rgb.dtype == np.uint8
+    with pytest.raises(InputError, match="not a COLMAP model"):
+        read_colmap_model(tmp_path)
