@@ -1,5 +1,6 @@
-"""Preset files (sc4dgs_ns/configs/): each is a registered method holding exactly the file's values, their table in
-the README is generated from them, and a wrong field or type in a file is an error naming it."""
+"""Tests for sc4dgs_ns/ns/presets.py and the preset files (sc4dgs_ns/configs/): each is a registered method holding
+exactly the file's values, their table in the README is generated from them, and a wrong field or type in a file is
+an error naming it."""
 
 from __future__ import annotations
 
