@@ -1,5 +1,6 @@
-"""Shared fixtures: the optional real data beside the checkout, and small generated scenes. Subprocesses (``ns-train``,
-our CLIs) run this checkout's code and see the nerfstudio entry points its ``pyproject.toml`` declares."""
+"""Shared fixtures: the optional real data beside the checkout, and small generated scenes. The tests and their
+subprocesses (``ns-train``, our CLIs) run this checkout's code and see the nerfstudio entry points that its
+``pyproject.toml`` declares (``plugin_dist.py``), whatever the installed metadata says."""
 
 from __future__ import annotations
 
@@ -16,13 +17,16 @@ from plugin_dist import plugin_pythonpath
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("SC4DGS_SHARED_DATA", ROOT.parent / "shared" / "data"))
 _DIST_DIR = Path(tempfile.mkdtemp(prefix="sc4dgs-dist-"))
+_PATCH = pytest.MonkeyPatch()
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    os.environ["PYTHONPATH"] = plugin_pythonpath(_DIST_DIR)
+    _PATCH.setenv("PYTHONPATH", plugin_pythonpath(_DIST_DIR))  # subprocesses
+    _PATCH.syspath_prepend(str(_DIST_DIR))  # this process (nerfstudio's discovery in eval_setup & co.)
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
+    _PATCH.undo()
     shutil.rmtree(_DIST_DIR, ignore_errors=True)
 
 

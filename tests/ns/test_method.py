@@ -17,6 +17,9 @@ from sc4dgs_ns.ns.presets import CONFIGS_DIR, flatten, load_preset
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # tests/conftest.py: PYTHONPATH has this checkout and its entry points
+NO_FFMPEG_PATH = os.pathsep.join(d for d in os.environ["PATH"].split(os.pathsep)
+                                 if not os.access(os.path.join(d, "ffmpeg"), os.X_OK))
+"""PATH without any ffmpeg (so that putting the bundled one there would show; other tests may have added it)."""
 DISCOVERY_MODULES = {"sc4dgs_ns", "sc4dgs_ns.ns", "sc4dgs_ns.ns.dataparser", "sc4dgs_ns.calib",
                      "sc4dgs_ns.calib.config", "sc4dgs_ns.spe", "sc4dgs_ns.spe.config", "sc4dgs_ns.errors",
                      "sc4dgs_ns.compat"}
@@ -48,8 +51,9 @@ def _run(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
 
 
 def _probe(code: str, env: dict | None = None) -> dict:
-    result = subprocess.run([sys.executable, "-c", PROBE % code], capture_output=True, text=True,
-                            env=env or ENV, timeout=300)
+    env = {**(env or ENV), "PATH": NO_FFMPEG_PATH}
+    result = subprocess.run([sys.executable, "-c", PROBE % code], capture_output=True, text=True, env=env,
+                            timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads(next(line for line in result.stdout.splitlines() if line.startswith("PROBE"))[5:])
 
@@ -82,6 +86,8 @@ def test_constructing_the_dataparser_installs_the_hooks(tmp_path):
                     f"Sc4dgsDataParserConfig(data={str(tmp_path)!r}).setup()")
     assert report["after"]["excepthook"] == "sc4dgs_ns.errors._excepthook"
     assert "numpy.dtype" in set(report["after"]["safe_globals"]) - set(report["before"]["safe_globals"])
+    if os.access(BIN / "ffmpeg", os.X_OK):  # scripts/install.sh linked one: the parser puts it on PATH
+        assert report["after"]["path"].split(os.pathsep)[0] == str(BIN) != report["before"]["path"].split(os.pathsep)[0]
 
 
 @pytest.mark.slow
