@@ -28,7 +28,7 @@ for s in sc4dgs-synth:sc4dgs_ns.cli.synth sc4dgs-spe:sc4dgs_ns.cli.spe sc4dgs-ca
 done
 # our package is not pip-installed there: register the method and dataparser through nerfstudio's env variables
 export NERFSTUDIO_METHOD_CONFIGS="sc4dgs=sc4dgs_ns.ns.method:sc4dgs_method,sc4dgs-long=sc4dgs_ns.ns.method:sc4dgs_long_method,sc4dgs-cpu-smoke=sc4dgs_ns.ns.method:sc4dgs_cpu_smoke_method"
-export NERFSTUDIO_DATAPARSER_CONFIGS="sc4dgs-data=sc4dgs_ns.ns.method:sc4dgs_dataparser"
+export NERFSTUDIO_DATAPARSER_CONFIGS="sc4dgs-data=sc4dgs_ns.ns.dataparser:sc4dgs_dataparser"
 export MAX_JOBS=${MAX_JOBS:-16} TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0}
 PREBUILT="$ROOT/.gpu/gsplat_cuda.so"
 if [ -f "$PREBUILT" ]; then

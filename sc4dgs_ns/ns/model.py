@@ -16,7 +16,7 @@ from torch.nn import Parameter
 
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
-from sc4dgs_ns.compat import use_bundled_ffmpeg
+from sc4dgs_ns.compat import install_hooks
 from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c
 from sc4dgs_ns.model.deformation import DeformationConfig, DeformationField, deform_gaussians
 
@@ -73,7 +73,7 @@ class Sc4dgsModel(SplatfactoModel):
     config: Sc4dgsModelConfig
 
     def populate_modules(self) -> None:
-        use_bundled_ffmpeg()  # for ns-render's videos, on machines without a system ffmpeg
+        install_hooks()  # one-line errors, checkpoint globals, ffmpeg for ns-render (as the DataParser does)
         seed_points = self.seed_points
         if seed_points is not None:
             # splatfacto builds seed colours directly on CUDA; hide them and set the colours here instead.

@@ -27,7 +27,10 @@ def _bin(name: str) -> str:
 ENV = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
 
 CPU_PSNR_FLOOR_DB = 17.0
-"""sc4dgs-cpu-smoke, 300 steps on the first 30 frames at a quarter of the resolution."""
+"""sc4dgs-cpu-smoke, 200 steps (densification until step 100) on the first 30 frames at a quarter of the
+resolution."""
+CPU_SCHEDULE = ["--max-num-iterations", "200", "--pipeline.model.stop-split-at", "100",
+                "--pipeline.datamanager.camera-res-scale-factor", "0.25"]
 CPU_FRAMES = 30
 CUDA_PSNR_FLOOR_DB = 17.0
 """sc4dgs with a shortened schedule, 2000 steps."""
@@ -63,8 +66,7 @@ def test_cpu_smoke_run_on_a_real_clip_draws_the_scene(shared_data, tmp_path):
         (clip / folder).mkdir(parents=True)
         for path in sorted((shared_data / "davis-bmx-trees" / folder).iterdir())[:CPU_FRAMES]:
             shutil.copy(path, clip / folder / path.name)
-    _, results = _train_and_eval(clip, tmp_path, "sc4dgs-cpu-smoke",
-                                 ["--pipeline.datamanager.camera-res-scale-factor", "0.25"], timeout=1500)
+    _, results = _train_and_eval(clip, tmp_path, "sc4dgs-cpu-smoke", CPU_SCHEDULE, timeout=1500)
     print(f"DAVIS bmx-trees, sc4dgs-cpu-smoke on the CPU: held-out PSNR {results['psnr']:.2f} dB")
     assert results["psnr"] > CPU_PSNR_FLOOR_DB
 

@@ -3,7 +3,6 @@ slider, and the rendered frames change where the object moved while the rest of 
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import re
 import socket
@@ -25,8 +24,7 @@ from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene
 from sc4dgs_ns.synth.ground_truth import GroundTruth, load_ground_truth
 
-sys.path.insert(0, str(Path(__file__).parent))
-from viser_client import ViserClient  # noqa: E402
+from viser_client import ViserClient
 
 pytestmark = pytest.mark.slow
 
@@ -53,13 +51,9 @@ time's (the trained model gives ~0.5-0.6)."""
 
 
 def _env() -> dict:
-    """Environment of the nerfstudio subprocesses: one thread, wide unwrapped console, and the sc4dgs presets
-    through nerfstudio's environment variable where the installed entry points lack them."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200", "PYTHONUNBUFFERED": "1"}
-    registered = {ep.value for ep in importlib.metadata.entry_points(group="nerfstudio.method_configs")}
-    if "sc4dgs_ns.ns.method:sc4dgs_cpu_smoke_method" not in registered:
-        env["NERFSTUDIO_METHOD_CONFIGS"] = "sc4dgs-cpu-smoke=sc4dgs_ns.ns.method:sc4dgs_cpu_smoke_method"
-    return env
+    """Environment of the nerfstudio subprocesses: one thread, wide unwrapped console (the sc4dgs presets are
+    registered through tests/conftest.py's PYTHONPATH)."""
+    return {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200", "PYTHONUNBUFFERED": "1"}
 
 
 def _write_reference_model(gt: GroundTruth, folder: Path) -> Path:
@@ -70,13 +64,13 @@ def _write_reference_model(gt: GroundTruth, folder: Path) -> Path:
     keep = np.isfinite(depth)
     uv, depth = uv[keep], depth[keep]
     points = unproject_pixels(uv, depth, gt.w2c[0], gt.K)  # [P, 3]
-    colours = gt.image(0)[uv[:, 1].astype(int), uv[:, 0].astype(int)]  # [P, 3]
+    colors = gt.image(0)[uv[:, 1].astype(int), uv[:, 0].astype(int)]  # [P, 3]
     num = len(points)
     obs = Observations(frame=np.repeat([0, 1], num), point=np.tile(np.arange(num), 2), uv=np.concatenate([uv, uv]),
                        num_frames=len(gt), num_points=num)
     names = [Path(p).name for p in gt.cameras.file_paths]
     return write_colmap_model(folder, gt.cameras, names, obs, np.ones(2 * num, bool), points, np.ones(num, bool),
-                              colours)
+                              colors)
 
 
 @pytest.fixture(scope="module")
