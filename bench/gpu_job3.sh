@@ -10,21 +10,21 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 D=.gpu/data/davis-bmx-trees W=/tmp/job3
 rm -rf $W; mkdir -p $W/davis $W/renders
 cp -r $D/images $D/masks $W/davis/   # no calibration cache: timed from scratch
-(timeout 300 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG") &
+(timeout 290 bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1; echo "cuda tests rc $?" | tee -a "$LOG") &
 davis() {
   local t0=$(date +%s) cfg=$W/runs/davis/sc4dgs/run/config.yml
-  timeout 420 ns-train sc4dgs --data $W/davis --output-dir $W/runs --experiment-name davis --timestamp run \
+  timeout 320 ns-train sc4dgs --data $W/davis --output-dir $W/runs --experiment-name davis --timestamp run \
     --vis tensorboard --steps-per-eval-all-images 1000000 --viewer.quit-on-train-completion True \
     > "$OUT/davis-train.log" 2>&1 || return 1
   local t1=$(date +%s)
-  timeout 60 ns-eval --load-config $cfg --output-path $W/davis-eval.json > $W/davis-eval.log 2>&1 || return 2
+  timeout 45 ns-eval --load-config $cfg --output-path $W/davis-eval.json > $W/davis-eval.log 2>&1 || return 2
   local t2=$(date +%s)
   echo "davis: calibration + training $((t1 - t0)) s, eval $((t2 - t1)) s, total $((t2 - t0)) s" | tee -a "$LOG"
   cat $W/davis-eval.json >> "$LOG"
   for kind in fixed bullet-time; do
     sc4dgs-camera-path --load-config $cfg --output-path $W/$kind.json --kind $kind --num-frames 40 --time 0.5 \
       >> $W/render.log 2>&1
-    timeout 25 ns-render camera-path --load-config $cfg --camera-path-filename $W/$kind.json \
+    timeout 20 ns-render camera-path --load-config $cfg --camera-path-filename $W/$kind.json \
       --output-path $W/renders/$kind --output-format images >> $W/render.log 2>&1
   done
   tar czf "$OUT/davis.tgz" -C $W renders davis-eval.json davis-eval.log render.log
