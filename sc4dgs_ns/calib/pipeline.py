@@ -38,9 +38,10 @@ from sc4dgs_ns.spe.config import SPE_OUTPUTS
 if TYPE_CHECKING:
     from sc4dgs_ns.frames import Frames
 
-CALIBRATION_OUTPUTS = (TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE, f"{COLMAP_DIR}/cameras.bin",
-                       f"{COLMAP_DIR}/images.bin", f"{COLMAP_DIR}/points3D.bin")
-"""What the calibration writes besides calibration.json."""
+CALIBRATION_OUTPUTS = (TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE)
+"""What the calibration always writes besides calibration.json."""
+COLMAP_OUTPUTS = (f"{COLMAP_DIR}/cameras.bin", f"{COLMAP_DIR}/images.bin", f"{COLMAP_DIR}/points3D.bin")
+"""The COLMAP model, written where pycolmap is installed (listed in the manifest, and then verified, when written)."""
 
 
 @dataclass
@@ -149,8 +150,8 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
     write_transforms_json(output_dir / TRANSFORMS_FILE, cameras)
     colours = sample_colours(obs, rgb, obs.num_points)
     image_names = [Path(p).name for p in image_paths] if image_paths else [f"{n}.png" for n in frame_names]
-    write_colmap_model(output_dir / COLMAP_DIR, cameras, image_names, obs, result.obs_inlier, result.points,
-                       result.point_valid, colours)
+    colmap_written = write_colmap_model(output_dir / COLMAP_DIR, cameras, image_names, obs, result.obs_inlier,
+                                        result.points, result.point_valid, colours) is not None
     write_ply(output_dir / PLY_FILE, result.points[result.point_valid], colours[result.point_valid])
     save_npz_atomic(output_dir / POINTS_FILE, points=result.points.astype(np.float32), valid=result.point_valid,
                     colours=colours)
@@ -181,7 +182,8 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
         "focal_hypotheses": result.hypotheses, "loss_history": result.loss_history,
         "timings_s": timings, "metrics_vs_reference": metrics, "config": config.to_json(),
         "versions": _versions(), "cache_key": cache_key,
-        "outputs": output_digests(output_dir, [*recorded_inputs, *CALIBRATION_OUTPUTS]),
+        "outputs": output_digests(output_dir, [*recorded_inputs, *CALIBRATION_OUTPUTS,
+                                               *(COLMAP_OUTPUTS if colmap_written else ())]),
     }
     write_calibration_json(output_dir / CALIBRATION_FILE, summary)
     return CalibrationResult(output_dir=output_dir, cameras=cameras, focal_px=result.focal_px, points=result.points,
@@ -300,8 +302,8 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
     output_dir = Path(output_dir) if output_dir is not None else default_output_dir(data)
     ensure_writable_dir(output_dir)
     with output_lock(output_dir):
-        remove_stale_temps(output_dir, [*SPE_OUTPUTS, *CALIBRATION_OUTPUTS, CALIBRATION_FILE, "frames",
-                                        "write-test", Path(COLMAP_DIR).parent.name])
+        remove_stale_temps(output_dir, [*SPE_OUTPUTS, *CALIBRATION_OUTPUTS, *COLMAP_OUTPUTS, CALIBRATION_FILE,
+                                        "frames", "write-test", Path(COLMAP_DIR).parent.name])
         remove_stale_temps(output_dir / Path(COLMAP_DIR).parent, [Path(COLMAP_DIR).name])
         timings: dict = {}
         tic = time.perf_counter()

@@ -13,3 +13,14 @@ def test_colmap_export_is_skipped_without_pycolmap(tmp_path, monkeypatch, caplog
     assert write_colmap_model(folder, None, [], None, None, None, None) is None
     assert not folder.exists()
     assert "pycolmap is not installed" in caplog.text
+
+
+def test_calibration_without_pycolmap_writes_everything_else_and_caches(small_orbit, tmp_path, monkeypatch):
+    from sc4dgs_ns.calib.config import COLMAP_DIR, TRANSFORMS_FILE
+    from sc4dgs_ns.calib.pipeline import calibrate_scene
+
+    monkeypatch.setitem(sys.modules, "pycolmap", None)
+    first = calibrate_scene(small_orbit, tmp_path / "out")
+    assert (tmp_path / "out" / TRANSFORMS_FILE).is_file() and not (tmp_path / "out" / COLMAP_DIR).exists()
+    again = calibrate_scene(small_orbit, tmp_path / "out")
+    assert not first.cached and again.cached
