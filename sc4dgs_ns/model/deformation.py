@@ -127,14 +127,14 @@ class DeformationField(nn.Module):
         Returns float32 (or the means' dtype) ``d_means`` [N, 3], ``d_quats`` [N, 4], ``d_log_scales`` [N, 3].
         """
         if means.dim() != 2 or means.shape[1] != 3:
-            raise InputError(f"DeformationField: means has shape {tuple(means.shape)}, expected [N, 3]")
+            raise ValueError(f"DeformationField: means has shape {tuple(means.shape)}, expected [N, 3]")
         times = torch.as_tensor(times, dtype=means.dtype, device=means.device)
         if times.numel() == 1:
             times = times.reshape(1, 1).expand(means.shape[0], 1)
         elif times.shape in ((means.shape[0],), (means.shape[0], 1)):
             times = times.reshape(-1, 1)
         else:
-            raise InputError(f"DeformationField: times has shape {tuple(times.shape)}, expected [N, 1], [N] or a "
+            raise ValueError(f"DeformationField: times has shape {tuple(times.shape)}, expected [N, 1], [N] or a "
                              f"scalar for N={means.shape[0]} means")
         encoded = self.encode(means, times)
         chunk = self.config.chunk_size or max(1, encoded.shape[0])

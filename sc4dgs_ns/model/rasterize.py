@@ -28,7 +28,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from sc4dgs_ns.errors import InputError
+from sc4dgs_ns.geometry import OPENCV_TO_PIXEL_CENTRE
 
 RenderMode = Literal["RGB", "D", "ED", "RGB+D", "RGB+ED"]
 
@@ -102,13 +102,13 @@ def rasterize_gaussians(
         ``height``, ``tile_size``, ``n_cameras``).
     """
     if backend not in ("auto", "gsplat", "torch"):
-        raise InputError(f"rasterize_gaussians: unknown backend {backend!r}; use 'auto', 'gsplat' or 'torch'")
+        raise ValueError(f"rasterize_gaussians: unknown backend {backend!r}; use 'auto', 'gsplat' or 'torch'")
     _check_inputs(means, quats, scales, opacities, colors, viewmats, Ks, sh_degree, backgrounds, render_mode,
                   rasterize_mode)
     use_gsplat = backend == "gsplat" or (backend == "auto" and means.is_cuda)
     if use_gsplat:
         if not means.is_cuda:
-            raise InputError("rasterize_gaussians: backend='gsplat' needs CUDA tensors; use backend='auto' or 'torch'")
+            raise ValueError("rasterize_gaussians: backend='gsplat' needs CUDA tensors; use backend='auto' or 'torch'")
         from gsplat import rasterization
 
         return rasterization(
@@ -118,7 +118,7 @@ def rasterize_gaussians(
             rasterize_mode=rasterize_mode,
         )
     if packed:
-        raise InputError("rasterize_gaussians: packed=True needs the gsplat backend (CUDA); pass packed=False")
+        raise ValueError("rasterize_gaussians: packed=True needs the gsplat backend (CUDA); pass packed=False")
     return _rasterize_torch(
         means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane, far_plane, sh_degree,
         backgrounds, render_mode, absgrad, rasterize_mode, eps2d, radius_clip,
@@ -132,24 +132,24 @@ def _check_inputs(means, quats, scales, opacities, colors, viewmats, Ks, sh_degr
                 "opacities": (opacities, (n,)), "viewmats": (viewmats, (c, 4, 4)), "Ks": (Ks, (c, 3, 3))}
     for name, (tensor, shape) in expected.items():
         if tuple(tensor.shape) != shape:
-            raise InputError(f"rasterize_gaussians: {name} has shape {tuple(tensor.shape)}, expected {shape}")
+            raise ValueError(f"rasterize_gaussians: {name} has shape {tuple(tensor.shape)}, expected {shape}")
     if sh_degree is None:
         ok = (colors.dim() == 2 and colors.shape[0] == n) or (colors.dim() == 3 and colors.shape[:2] == (c, n))
         if not ok:
-            raise InputError(f"rasterize_gaussians: colors has shape {tuple(colors.shape)}, expected [N, D] or "
+            raise ValueError(f"rasterize_gaussians: colors has shape {tuple(colors.shape)}, expected [N, D] or "
                              "[C, N, D] without sh_degree")
     else:
         ok = (colors.dim() == 3 and colors.shape[0] == n and colors.shape[2] == 3) or (
             colors.dim() == 4 and colors.shape[:2] == (c, n) and colors.shape[3] == 3)
         if not ok or (sh_degree + 1) ** 2 > colors.shape[-2]:
-            raise InputError(f"rasterize_gaussians: colors has shape {tuple(colors.shape)}, expected SH "
+            raise ValueError(f"rasterize_gaussians: colors has shape {tuple(colors.shape)}, expected SH "
                              f"[N, K, 3] or [C, N, K, 3] with K >= {(sh_degree + 1) ** 2} for sh_degree={sh_degree}")
     if render_mode not in ("RGB", "D", "ED", "RGB+D", "RGB+ED"):
-        raise InputError(f"rasterize_gaussians: unknown render_mode {render_mode!r}; use RGB, D, ED, RGB+D or RGB+ED")
+        raise ValueError(f"rasterize_gaussians: unknown render_mode {render_mode!r}; use RGB, D, ED, RGB+D or RGB+ED")
     if rasterize_mode not in ("classic", "antialiased"):
-        raise InputError(f"rasterize_gaussians: unknown rasterize_mode {rasterize_mode!r}; use classic or antialiased")
+        raise ValueError(f"rasterize_gaussians: unknown rasterize_mode {rasterize_mode!r}; use classic or antialiased")
     if backgrounds is not None and (backgrounds.dim() != 2 or backgrounds.shape[0] != c):
-        raise InputError(f"rasterize_gaussians: backgrounds has shape {tuple(backgrounds.shape)}, expected [C, D]")
+        raise ValueError(f"rasterize_gaussians: backgrounds has shape {tuple(backgrounds.shape)}, expected [C, D]")
 
 
 def _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane, far_plane,
@@ -419,11 +419,11 @@ def _rasterize_to_pixels(means2d: Tensor, conics: Tensor, colors: Tensor, opacit
         absgrad_buffer = torch.zeros(num_cameras * num_gauss, 2, device=device, dtype=dtype)
         means2d.absgrad = absgrad_buffer.view(num_cameras, num_gauss, 2)
 
-    # pixel centres of every tile: [num_tiles, P, 2]
+    # pixel centres of every tile (pixel index + 0.5, the project's convention): [num_tiles, P, 2]
     local = torch.arange(tile_pixels, device=device)
     tile = torch.arange(num_tiles, device=device)
-    px = (tile % tile_width)[:, None] * TILE_SIZE + (local % TILE_SIZE)[None] + 0.5
-    py = (tile // tile_width)[:, None] * TILE_SIZE + (local // TILE_SIZE)[None] + 0.5
+    px = (tile % tile_width)[:, None] * TILE_SIZE + (local % TILE_SIZE)[None] + OPENCV_TO_PIXEL_CENTRE
+    py = (tile // tile_width)[:, None] * TILE_SIZE + (local // TILE_SIZE)[None] + OPENCV_TO_PIXEL_CENTRE
     all_pixels = torch.stack([px, py], -1).to(dtype)
 
     images, alphas, tiles_per_gauss, isect_ids, flatten_ids, tile_counts = [], [], [], [], [], []

@@ -121,9 +121,9 @@ def test_bad_config_and_inputs_raise():
     with pytest.raises(InputError, match="skips"):
         DeformationField(DeformationConfig(depth=4, skips=(3,)))
     field = DeformationField(DeformationConfig(depth=2, width=8, skips=()))
-    with pytest.raises(InputError, match="times"):
+    with pytest.raises(ValueError, match="times"):
         field(torch.zeros(4, 3), torch.zeros(3))
-    with pytest.raises(InputError, match="means"):
+    with pytest.raises(ValueError, match="means"):
         field(torch.zeros(4, 2), 0.0)
 
 

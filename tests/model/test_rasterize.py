@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.model import rasterize as rast
 from sc4dgs_ns.model.rasterize import rasterize_gaussians
 
@@ -375,16 +374,16 @@ def test_default_strategy_densifies_and_prunes_on_cpu(absgrad: bool, monkeypatch
     assert all(p.shape[0] == sizes[3] for p in params.values())
 
 
-def test_bad_inputs_raise_input_error():
+def test_bad_inputs_raise_value_error():
     viewmats, Ks = _camera(8, 8, 10.0)
     scene = _random_scene(3, seed=0)
-    with pytest.raises(InputError, match="scales"):
+    with pytest.raises(ValueError, match="scales"):
         rasterize_gaussians(scene[0], scene[1], scene[2][:2], *scene[3:], viewmats, Ks, 8, 8)
-    with pytest.raises(InputError, match="render_mode"):
+    with pytest.raises(ValueError, match="render_mode"):
         rasterize_gaussians(*scene, viewmats, Ks, 8, 8, render_mode="RGBD")
-    with pytest.raises(InputError, match="gsplat"):
+    with pytest.raises(ValueError, match="gsplat"):
         rasterize_gaussians(*scene, viewmats, Ks, 8, 8, backend="gsplat")
-    with pytest.raises(InputError, match="packed"):
+    with pytest.raises(ValueError, match="packed"):
         rasterize_gaussians(*scene, viewmats, Ks, 8, 8, packed=True)
 
 
