@@ -7,12 +7,14 @@ from typing import Literal, Optional
 
 from sc4dgs_ns.errors import InputError
 
-Preset = Literal["orbit", "rotate", "static", "long"]
+Preset = Literal["orbit", "rotate", "static", "long", "rig", "slow_orbit"]
+Layout = Literal["room", "box_room", "facade", "distant"]
+TextureStyle = Literal["waves", "patches", "bricks"]
 
-PRESET_NUM_FRAMES = {"orbit": 60, "rotate": 60, "static": 40, "long": 800}
+PRESET_NUM_FRAMES = {"orbit": 60, "rotate": 60, "static": 40, "long": 800, "rig": 12, "slow_orbit": 120}
 """Frames per preset when :attr:`SynthConfig.num_frames` is None."""
 
-PRESET_FOCAL_OVER_WIDTH = {"orbit": 0.8, "rotate": 0.8, "static": 0.8, "long": 0.75}
+PRESET_FOCAL_OVER_WIDTH = {"orbit": 0.8, "rotate": 0.8, "static": 0.8, "long": 0.75, "rig": 0.8, "slow_orbit": 0.8}
 """Focal length in units of the image width per preset when :attr:`SynthConfig.focal_px` is None."""
 
 FPS = 30.0
@@ -26,13 +28,22 @@ class SynthConfig:
 
     preset: Preset = "orbit"
     """Camera path: 'orbit' (arc around the scene, strong parallax), 'rotate' (rotation-dominant, tiny translation),
-    'static' (camera still, only the objects move), 'long' (800+ frames, slow orbit and translation)."""
+    'static' (camera still, only the objects move), 'long' (800+ frames, slow orbit and translation), 'rig' (few
+    cameras side by side over 4.8 m, each aimed at the scene, as from a multi-camera rig), 'slow_orbit' (a 4 degree
+    arc: sub-pixel motion per frame)."""
+    layout: Layout = "room"
+    """Static content: 'room' (walls, boxes and pillars), 'box_room' (only the flat walls, floor and ceiling),
+    'facade' (one large wall with a floor and a small box in front), 'distant' (a background 40-60 m away with a
+    few near boxes and a pillar)."""
+    texture: TextureStyle = "waves"
+    """Static surface texture: 'waves' (band-limited plane waves and a soft checker), 'patches' (multi-octave
+    value noise: irregular blobs) or 'bricks' (offset rows of bricks with their own shades and soft mortar)."""
     width: int = 320
     """Image width in pixels."""
     height: int = 240
     """Image height in pixels."""
     num_frames: Optional[int] = None
-    """Number of frames (None: the preset's default; orbit 60, rotate 60, static 40, long 800)."""
+    """Number of frames (None: the preset's default; orbit 60, rotate 60, static 40, long 800, rig 12, slow_orbit 120)."""
     focal_px: Optional[float] = None
     """Focal length in pixels, shared by fx and fy (None: the preset's default, 0.75-0.8 x width)."""
     noise_std: float = 0.0
@@ -65,6 +76,10 @@ class SynthConfig:
         """Raise :class:`InputError` naming the first bad option."""
         if self.preset not in PRESET_NUM_FRAMES:
             raise InputError(f"--preset: unknown preset {self.preset!r}; use one of {sorted(PRESET_NUM_FRAMES)}")
+        if self.layout not in ("room", "box_room", "facade", "distant"):
+            raise InputError(f"--layout: unknown layout {self.layout!r}; use room, box_room, facade or distant")
+        if self.texture not in ("waves", "patches", "bricks"):
+            raise InputError(f"--texture: unknown texture {self.texture!r}; use waves, patches or bricks")
         if self.width < 16 or self.height < 16:
             raise InputError(f"--width/--height: {self.width}x{self.height} is too small; use at least 16x16")
         if self.resolved_num_frames() < 2:

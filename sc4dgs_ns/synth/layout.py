@@ -22,28 +22,64 @@ WALL_COLOURS = np.array([
 ])  # x-lo, x-hi, floor, ceiling, back (z-lo), front (z-hi)
 MARKER_RADIUS = 0.05
 TEXTURE_MIN_PIXELS = 4.0
-"""Finest texture period, in pixels at the far depth below: keeps every wave under the Nyquist rate."""
+"""Finest texture period, in pixels at the far depth of the near content (:attr:`LayoutGeometry.far_depth_m`):
+keeps every wave under the Nyquist rate."""
 FAR_DEPTH_M = 6.0
+"""That depth for the furnished room."""
+
+
+@dataclass
+class LayoutGeometry:
+    """Room box, boxes and pillars of one layout, and the depths its textures are band-limited for."""
+
+    room_lo: np.ndarray  # [3]
+    room_hi: np.ndarray  # [3]
+    boxes_lo: np.ndarray  # [B, 3]
+    boxes_hi: np.ndarray  # [B, 3]
+    pillars: np.ndarray  # [P, 3] (x, z, radius)
+    far_depth_m: float  # farthest depth of the boxes, pillars and (at wall_texture_scale 1) walls
+    wall_texture_scale: float = 1.0  # walls use texture coordinates scaled by this (< 1: coarser, for far walls)
+
+
+LAYOUTS = {
+    "room": LayoutGeometry(ROOM_LO, ROOM_HI, BOXES_LO, BOXES_HI, PILLARS, FAR_DEPTH_M),
+    "box_room": LayoutGeometry(ROOM_LO, ROOM_HI, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), FAR_DEPTH_M),
+    "facade": LayoutGeometry(np.array([-40.0, -1.5, -2.5]), np.array([40.0, 30.0, 40.0]),
+                             np.array([[0.5, -1.5, -1.2]]), np.array([[1.1, -0.9, -0.6]]), np.zeros((0, 3)), 9.0),
+    "distant": LayoutGeometry(np.array([-40.0, -20.0, -40.0]), np.array([40.0, 25.0, 45.0]),
+                              np.array([[-0.8, -1.5, -0.6], [0.6, -1.2, -1.2]]),
+                              np.array([[-0.1, -0.6, 0.1], [1.2, -0.4, -0.6]]),
+                              np.array([[-1.3, -0.4, 0.15]]), 6.0, wall_texture_scale=0.1),
+}
+"""Static content per :attr:`SynthConfig.layout`: the furnished room, the same room with only its flat walls, a
+facade 6 m away with a floor and one small box in front, a background 40-60 m away with a few near objects."""
 
 
 def build_static_scene(config: SynthConfig, rng: np.random.Generator) -> StaticScene:
-    """Room, boxes, pillars and (optional) markers, with a texture band-limited for the config's focal length."""
+    """Room, boxes, pillars and (optional) markers of the config's layout, with a texture band-limited for the
+    config's focal length."""
     focal = config.resolved_focal_px()
-    texture = make_texture(rng, min_period_m=TEXTURE_MIN_PIXELS * FAR_DEPTH_M / focal, max_period_m=2.4)
+    layout = LAYOUTS[config.layout]
+    texture = make_texture(rng, min_period_m=TEXTURE_MIN_PIXELS * layout.far_depth_m / focal, max_period_m=2.4,
+                           style=config.texture)
     num_extra = len(BOXES_LO) + len(PILLARS)
     extra_colours = rng.uniform(0.35, 0.9, (num_extra, 3))
     extra_colours[:, 1] = np.minimum(extra_colours[:, 1], extra_colours[:, [0, 2]].max(axis=1))
+    extra_colours = np.concatenate([extra_colours[: len(layout.boxes_lo)],
+                                    extra_colours[len(BOXES_LO): len(BOXES_LO) + len(layout.pillars)]])
     markers = []
     while len(markers) < config.num_markers:
         p = rng.uniform([-2.0, -1.0, -2.0], [2.0, 1.2, 1.8])
-        inside_box = np.any(np.all((p > BOXES_LO - 0.1) & (p < BOXES_HI + 0.1), axis=1))
-        inside_pillar = np.any(np.hypot(p[0] - PILLARS[:, 0], p[2] - PILLARS[:, 1]) < PILLARS[:, 2] + 0.1)
+        inside_box = np.any(np.all((p > layout.boxes_lo - 0.1) & (p < layout.boxes_hi + 0.1), axis=1))
+        inside_pillar = np.any(np.hypot(p[0] - layout.pillars[:, 0], p[2] - layout.pillars[:, 1])
+                               < layout.pillars[:, 2] + 0.1)
         if not (inside_box or inside_pillar):
             markers.append(p)
     return StaticScene(
-        room_lo=ROOM_LO.copy(), room_hi=ROOM_HI.copy(), boxes_lo=BOXES_LO.copy(), boxes_hi=BOXES_HI.copy(),
-        pillars=PILLARS.copy(), markers=np.array(markers).reshape(-1, 3), marker_radius=MARKER_RADIUS,
-        colours=np.concatenate([WALL_COLOURS, extra_colours]).astype(np.float32), texture=texture,
+        room_lo=layout.room_lo.copy(), room_hi=layout.room_hi.copy(), boxes_lo=layout.boxes_lo.copy(),
+        boxes_hi=layout.boxes_hi.copy(), pillars=layout.pillars.copy(), markers=np.array(markers).reshape(-1, 3),
+        marker_radius=MARKER_RADIUS, colours=np.concatenate([WALL_COLOURS, extra_colours]).astype(np.float32),
+        texture=texture, wall_texture_scale=layout.wall_texture_scale,
     )
 
 

@@ -29,6 +29,9 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
     * rotate: yaw sweeps 72 degrees and pitch 16 degrees while the centre moves 4 cm in all.
     * static: one fixed camera.
     * long: 100 degree arc whose radius (3.2-4.2 m) and height (0.15-0.75 m) vary, with a drifting target.
+    * rig: cameras evenly spaced on a 4.8 m sideways line 3.6 m from the scene centre, heights and aim points
+      staggered by a few centimetres to decimetres (a hand-placed multi-camera rig), one frame per camera.
+    * slow_orbit: the orbit's radius and height over a 4 degree arc (a fraction of a pixel per frame).
     """
     s = np.linspace(0.0, 1.0, num_frames)  # [N] path parameter
     if preset == "orbit":
@@ -51,6 +54,15 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
         eye = np.stack([radius * np.sin(theta), 0.45 + 0.3 * np.sin(2 * np.pi * s), radius * np.cos(theta)], axis=1)
         target = SCENE_TARGET + np.stack([0.4 * np.sin(2 * np.pi * s), np.zeros_like(s), 0.3 * np.sin(np.pi * s)],
                                          axis=1)
+    elif preset == "rig":
+        k = np.arange(num_frames)
+        eye = np.stack([-2.4 + 4.8 * s, 0.45 + 0.08 * np.sin(2.3 * k), np.full_like(s, 3.6) + 0.1 * np.cos(1.7 * k)],
+                       axis=1)
+        target = SCENE_TARGET + np.stack([0.3 * np.sin(1.3 * k), 0.15 * np.cos(2.9 * k), np.zeros_like(s)], axis=1)
+    elif preset == "slow_orbit":
+        theta = np.deg2rad(-2.0 + 4.0 * s)
+        eye = np.stack([3.6 * np.sin(theta), 0.45 + 0.02 * np.sin(np.pi * s), 3.6 * np.cos(theta)], axis=1)
+        target = np.broadcast_to(SCENE_TARGET, eye.shape)
     else:
         raise ValueError(f"unknown preset {preset!r}")
     return look_at_w2c(eye, np.asarray(target, dtype=np.float64))

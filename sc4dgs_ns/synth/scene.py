@@ -36,6 +36,7 @@ class StaticScene:
     marker_radius: float
     colours: np.ndarray  # [6 + B + P, 3] base colour of each wall, box and pillar
     texture: Texture  # evaluated at world coordinates
+    wall_texture_scale: float = 1.0  # walls evaluate the texture at world coordinates times this
 
 
 @dataclass
@@ -181,7 +182,8 @@ def shade(scene: StaticScene, objects: ObjectsFrame, origin: np.ndarray, dirs: n
     static = wall | box | pillar
     lambert = (_AMBIENT + _DIFFUSE * np.clip(normals @ LIGHT_DIRECTION, 0.0, None)).astype(np.float32)[:, None]
     if static.any():
-        rgb[static] = texture_albedo(scene.texture, points[static], base[static]) * lambert[static]
+        coords = points * np.where(wall, scene.wall_texture_scale, 1.0)[:, None]
+        rgb[static] = texture_albedo(scene.texture, coords[static], base[static]) * lambert[static]
     if obj.any():
         local = unit * objects.base_radii[k] + objects.texture_offsets[k]
         rgb[obj] = texture_albedo(objects.texture, local, base[obj]) * lambert[obj]
