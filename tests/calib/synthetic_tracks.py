@@ -78,6 +78,18 @@ def make_tracks(kind: str = "orbit", num_frames: int = 40, width: int = 320, hei
         pts = dirs * rng.uniform(4, 8, (num_candidates, 1))
     uv, depth = project_points(pts[None], w2c, K)  # [N, P, 2], [N, P]
     inside = (depth > 0.1) & (uv[..., 0] > 1) & (uv[..., 0] < width - 1) & (uv[..., 1] > 1) & (uv[..., 1] < height - 1)
+    return _tracks_from_projections(uv, inside, pts, w2c, width, height, focal_px, per_frame, noise_px,
+                                    outlier_fraction, span, rng)
+
+
+def _tracks_from_projections(uv: np.ndarray, visible: np.ndarray, pts: np.ndarray, w2c: np.ndarray, width: int,
+                             height: int, focal_px: float, per_frame: int, noise_px: float, outlier_fraction: float,
+                             span: tuple[int, int], rng: np.random.Generator) -> SyntheticTracks:
+    """Tracks of candidate points ``pts`` [P, 3] projected at ``uv`` [N, P, 2] where ``visible`` [N, P]: each one
+    tracked over one contiguous run of random length, thinned to about ``per_frame`` per frame, with noise and
+    outliers."""
+    num_frames, num_candidates = visible.shape
+    inside = visible
     starts = rng.integers(-span[1] // 2, num_frames, num_candidates)
     lengths = rng.integers(span[0], span[1] + 1, num_candidates)
     frame_idx = np.arange(num_frames)[:, None]
@@ -102,3 +114,39 @@ def make_tracks(kind: str = "orbit", num_frames: int = 40, width: int = 320, hei
         points_2d[i, slots] = np.clip(obs, 0.01, [width - 0.01, height - 0.01])
         point_ids[i, slots] = ids
     return SyntheticTracks(points_2d, point_ids, len(used), width, height, w2c, focal_px, pts)
+
+
+def scene_tracks(config, per_frame: int = 100, noise_px: float = 0.3, outlier_fraction: float = 0.01,
+                 span: tuple[int, int] = (8, 30), seed: int = 0) -> SyntheticTracks:
+    """Tracks of points on the static surfaces of an ``sc4dgs-synth`` scene (``config``: SynthConfig): candidates
+    are ray-cast from pixels of every few frames and kept in the frames where they are in view and not occluded."""
+    from sc4dgs_ns.synth.layout import build_static_scene
+    from sc4dgs_ns.synth.paths import camera_path as synth_camera_path
+    from sc4dgs_ns.synth.scene import ObjectsFrame, pixel_rays, trace
+
+    rng = np.random.default_rng(seed)
+    n, width, height = config.resolved_num_frames(), config.width, config.height
+    focal = config.resolved_focal_px()
+    K = intrinsics_matrix(focal, focal, width / 2, height / 2)
+    scene = build_static_scene(config, np.random.default_rng([config.seed, 0]))
+    w2c = synth_camera_path(config.preset, n)
+    none = ObjectsFrame(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
+                        np.zeros((0, 3)), scene.texture)
+    seeds = np.unique(np.linspace(0, n - 1, min(n, 12)).round().astype(int))
+    pts = []
+    for i in seeds:
+        uv = rng.uniform([1, 1], [width - 1, height - 1], (per_frame * 40 // len(seeds) + 50, 2))
+        origin, dirs = pixel_rays(w2c[i], K, uv)
+        t, kind, _ = trace(scene, none, origin, dirs)
+        hit = np.isfinite(t) & (kind >= 0) & (kind <= 2)
+        pts.append(origin + t[hit, None] * dirs[hit])
+    pts = np.concatenate(pts)
+    uv, depth = project_points(pts[None], w2c, K)  # [N, P, 2], [N, P]
+    visible = (depth > 0.1) & (uv[..., 0] > 1) & (uv[..., 0] < width - 1) & (uv[..., 1] > 1) & (uv[..., 1] < height - 1)
+    for i in range(n):  # occlusion: the ray to the point must hit nothing closer
+        idx = np.flatnonzero(visible[i])
+        origin, dirs = pixel_rays(w2c[i], K, uv[i, idx])
+        t, _, _ = trace(scene, none, origin, dirs)
+        visible[i, idx] = t > depth[i, idx] * (1 - 1e-4) - 1e-6
+    return _tracks_from_projections(uv, visible, pts, w2c, width, height, focal, per_frame, noise_px,
+                                    outlier_fraction, span, rng)
