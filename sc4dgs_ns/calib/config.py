@@ -42,17 +42,16 @@ class SolverConfig:
     """Focal hypotheses (x image width) tried besides the homography estimate; the lowest final cost wins."""
     focal_agreement: float = 0.005
     """Stop trying hypotheses once two converge to focals this close (relative)."""
-    static_motion_px: float = 1.0
-    """A video whose tracks move less than this (median first-to-last displacement) is a static camera."""
+    motion: Literal["auto", "static", "rotation", "translating"] = "auto"
+    """Camera model: auto fits static, rotation-only and translating models to all frames and keeps the lowest
+    robust BIC-like score (every model tried is listed in calibration.json); the others force that model."""
+    outlier_sigmas: float = 3.0
+    """Model selection: an observation further than this many noise sigmas from a model's prediction costs the same
+    whatever its error (robust term of the score)."""
+    close_score_fraction: float = 0.02
+    """Warn when the two best models' scores differ by less than this fraction of the best score."""
     static_focal_factor: float = 1.0
     """Focal (x image width) reported for a static camera, where the focal is unobservable."""
-    rotation_inlier_ratio: float = 0.9
-    """Treat the video as rotation-dominant when one homography explains this fraction of the tracks shared by the
-    widest-baseline frame pair (within homography_threshold_px)..."""
-    homography_threshold_px: float = 1.5
-    """Inlier threshold of that homography test (pixels)."""
-    min_parallax_deg: float = 0.5
-    """...or when no frame pair has this much parallax."""
     rotation_translation_prior: float = 100.0
     """Rotation-dominant video: weight pulling translations towards 0 in the final bundle adjustment."""
     outlier_px: float = 3.0
@@ -67,6 +66,9 @@ class SolverConfig:
     """Also estimate one radial distortion coefficient k1."""
     final_iterations: int = 100
     """Iterations of the final global bundle adjustment."""
+    screen_iterations: int = 30
+    """Iterations of the one-round adjustment that screens each translating start before model selection (the
+    winner is then completed with final_iterations)."""
     max_keyframes: int = 150
     """Longer videos are first calibrated on this many evenly spaced keyframes (0: all frames at once)."""
     long_final_iterations: int = 15

@@ -89,8 +89,13 @@ def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False
         if progress:
             from rich.console import Console
 
-            with Console().status(f"self-calibrating {obs.num_frames} frames (default mode)"):
+            console = Console()
+            with console.status(f"self-calibrating {obs.num_frames} frames (default mode)"):
                 result = solve(obs, width, height, config.solver)
+            tried = ", ".join(dict.fromkeys(m["model"] for m in result.models))
+            console.print(f"camera model: {result.motion} (fitted: {tried}; scores in calibration.json)")
+            if result.warning:
+                console.print(f"[yellow]warning:[/yellow] {result.warning}")
         else:
             result = solve(obs, width, height, config.solver)
     else:
@@ -144,6 +149,8 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
         "mean_reprojection_error_px": float(errors.mean()) if len(errors) else float("nan"),
         "median_reprojection_error_px": float(np.median(errors)) if len(errors) else float("nan"),
         "per_frame_reprojection_error_px": {n: float(e) for n, e in zip(frame_names, per_frame)},
+        "model_selection": {"requested": config.solver.motion if config.mode == "default" else None,
+                            "chosen": result.motion, "warning": result.warning, "models": result.models},
         "focal_hypotheses": result.hypotheses, "loss_history": result.loss_history,
         "timings_s": timings, "metrics_vs_reference": metrics, "config": config.to_json(),
         "versions": _versions(), "cache_key": cache_key,

@@ -1,5 +1,6 @@
-"""Default (robust) self-calibration of tracks: motion analysis, model choice, focal hypotheses, incremental or
-rotation-only initialisation, outlier rejection and a final robust global bundle adjustment."""
+"""Default (robust) self-calibration of tracks: the static, rotation-only and translating camera models are each
+fitted to all frames (focal hypotheses, incremental or rotation-only initialisation, outlier rejection, robust
+global bundle adjustment) and the model with the lowest robust BIC-like score is kept."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sc4dgs_ns.calib.config import SolverConfig
-from sc4dgs_ns.calib.initialise import (choose_initial_pair, frame_table,
-                                        homography_inlier_ratio, initialise_incremental, initialise_rotation,
-                                        motion_summary, point_table, register_frame, triangulate)
+from sc4dgs_ns.calib.initialise import (frame_table, initialise_incremental, initialise_rotation, motion_summary,
+                                        point_table, register_frame, triangulate)
 from sc4dgs_ns.calib.optimise import BundleOptions, Observations, Reconstruction, bundle_adjust, project
+from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import make_w2c
 
 
@@ -32,7 +33,9 @@ class SolveResult:
     motion: str  # "translating", "rotation" or "static"
     message: str
     timings_s: dict
-    hypotheses: list = field(default_factory=list)  # [{focal_init, focal_final, cost}]
+    hypotheses: list = field(default_factory=list)  # [{model, focal_init, focal_final, cost}]
+    models: list = field(default_factory=list)  # every model fitted: ModelFit.summary() (score, cost, focal, ...)
+    warning: str = ""  # one line when two models score close
     loss_history: list = field(default_factory=list)  # paper mode: total loss every few iterations
 
 
@@ -185,10 +188,143 @@ def _solve_keyframes(obs: Observations, width: int, height: int, config: SolverC
                        timings_s=timings, hypotheses=key_result.hypotheses)
 
 
+@dataclass
+class ModelFit:
+    """One camera model fitted to all the tracks, with what model selection needs."""
+
+    name: str  # "static", "rotation" or "translating"
+    init: str  # how it was initialised
+    rec: Reconstruction | None  # None for the static model
+    valid: np.ndarray  # [H] bool: points the model explains
+    inlier: np.ndarray  # [M] bool: observations kept by its robust adjustment
+    err: np.ndarray  # [M] reprojection error of every observation (pixels)
+    cost: float  # final robust adjustment cost
+    focal_init: float
+    focal_px: float
+    num_params: int
+    score: float = float("nan")
+    residual_term: float = float("nan")
+
+    def summary(self) -> dict:
+        return {"model": self.name, "init": self.init, "score": self.score, "residual_term": self.residual_term,
+                "penalty": self.score - self.residual_term, "num_params": self.num_params, "cost": self.cost,
+                "focal_init": self.focal_init, "focal_px": self.focal_px, "inlier_share": float(self.inlier.mean()),
+                "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0}
+
+
+def num_model_params(name: str, num_frames: int, num_points: int) -> int:
+    """Free parameters of a model of ``num_frames`` cameras and ``num_points`` points, gauge removed: static = 2 per
+    point (its fixed pixel); rotation = 3 per frame but the first, 2 per point (a direction) and the focal;
+    translating = 6 per frame but the first, less the scale, 3 per point and the focal."""
+    if name == "static":
+        return 2 * num_points
+    if name == "rotation":
+        return 3 * (num_frames - 1) + 2 * num_points + 1
+    return 6 * (num_frames - 1) - 1 + 3 * num_points + 1
+
+
+def noise_variance_px2(fits: list[ModelFit]) -> float:
+    """Per-axis image noise variance (pixels^2): the robust estimate median(e^2) / (2 ln 2) (e = 2D error norm of
+    an isotropic Gaussian) of the best-fitting model, which leaves the least unexplained motion."""
+    var = min(float(np.median(f.err[np.isfinite(f.err)] ** 2)) / (2 * np.log(2)) for f in fits)
+    return max(var, 1e-6)
+
+
+def score_fits(fits: list[ModelFit], outlier_sigmas: float) -> float:
+    """Robust BIC-like score of every fit (lower is better), written into the fits; returns the noise variance.
+
+    score = sum over all observations of min(e^2 / sigma^2, c^2) + ln(2M) x free parameters, with sigma the noise
+    estimate shared by all models (:func:`noise_variance_px2`) and c = ``outlier_sigmas``: an observation a model
+    cannot explain costs c^2 whatever its error (Torr's GRIC robust term), every parameter costs ln of the number of
+    measurements (BIC). Both terms are in units of the noise, so the score does not depend on the image size, the
+    clip length or the track length except through the evidence itself."""
+    var = noise_variance_px2(fits)
+    for f in fits:
+        e2 = np.where(np.isfinite(f.err), f.err ** 2 / var, np.inf)
+        f.residual_term = float(np.minimum(e2, outlier_sigmas ** 2).sum())
+        f.score = f.residual_term + np.log(2 * len(f.err)) * f.num_params
+    return var
+
+
+def _fit_static(obs: Observations, width: int, config: SolverConfig) -> ModelFit:
+    """Static model: every point stays at its median pixel."""
+    h = obs.num_points
+    uv = np.zeros((h, 2))
+    for p, (_, puv) in enumerate(point_table(obs)):
+        if len(puv):
+            uv[p] = np.median(puv, axis=0)
+    err = np.linalg.norm(obs.uv - uv[obs.point], axis=1)
+    inlier = err < max(config.outlier_px, 3 * float(np.median(err)))
+    valid = np.bincount(obs.point, minlength=h) > 0
+    focal = config.static_focal_factor * width
+    return ModelFit("static", "median pixel of each track", None, valid, inlier, err, float((err[inlier] ** 2).sum()),
+                    focal, focal, num_model_params("static", obs.num_frames, int(valid.sum())))
+
+
+def _fit_rotation(obs: Observations, summary, focal0: float, cx: float, cy: float, config: SolverConfig) -> ModelFit:
+    """Rotation-only model from chained homographies, then its robust adjustment (translations fixed at 0)."""
+    rec = initialise_rotation(obs, summary, focal0, cx, cy)
+    valid = np.zeros(obs.num_points, bool)
+    valid[np.unique(obs.point)] = True
+    rec, inlier, err, cost = _final_adjust(rec, obs, valid, config, refine_translation=False)
+    return ModelFit("rotation", "homography chain", rec, valid, inlier, err, cost, focal0, float(rec.focal_px),
+                    num_model_params("rotation", obs.num_frames, int(valid.sum())))
+
+
+def _fit_translating(rec: Reconstruction, valid: np.ndarray, obs: Observations, config: SolverConfig, init: str,
+                     focal0: float, rounds: int = 1, max_iterations: int | None = None) -> ModelFit:
+    """General (translating) model from an initial reconstruction: retriangulate, robust adjustment (by default a
+    screening one: one outlier round of ``config.screen_iterations``)."""
+    valid = _retriangulate(rec, obs, valid)
+    rec, inlier, err, cost = _final_adjust(rec, obs, valid, config, rounds=rounds,
+                                           max_iterations=max_iterations or config.screen_iterations)
+    valid = valid & (np.bincount(obs.point[inlier], minlength=obs.num_points) >= 2)
+    return ModelFit("translating", init, rec, valid, inlier, err, cost, focal0, float(rec.focal_px),
+                    num_model_params("translating", obs.num_frames, int(valid.sum())))
+
+
+def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit | None, cx: float, cy: float,
+                      config: SolverConfig, timings: dict) -> list[ModelFit]:
+    """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
+    that reaches planar or distant scenes under translation, where a homography also explains two views), then
+    incremental reconstructions for each focal hypothesis until one converges to a focal already found."""
+    fits: list[ModelFit] = []
+    if rotation is not None:
+        tic = time.perf_counter()
+        rec = rotation.rec.copy()
+        rec.points = rec.points / np.maximum(np.linalg.norm(rec.points, axis=1, keepdims=True), 1e-12)
+        fits.append(_fit_translating(rec, rotation.valid.copy(), obs, config, "rotation-only solution, translations "
+                                     "and depths freed", rotation.focal_px))
+        timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+    for focal0 in focals:
+        tic = time.perf_counter()
+        out = initialise_incremental(obs, focal0, cx, cy, config.incremental)
+        timings["initialise"] = timings.get("initialise", 0.0) + time.perf_counter() - tic
+        if out is None:
+            continue
+        rec, _, valid, _ = out
+        tic = time.perf_counter()
+        fit = _fit_translating(rec, valid, obs, config, "incremental (essential matrix, PnP)", focal0)
+        timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+        agrees = any(abs(fit.focal_px - f.focal_px) < config.focal_agreement * f.focal_px for f in fits)
+        fits.append(fit)
+        if agrees:
+            break
+    return fits
+
+
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
-    """Self-calibrate cameras, one focal and the H points from observations (default mode)."""
+    """Self-calibrate cameras, one focal and the H points from observations (default mode).
+
+    The static, rotation-only and translating models are all fitted to every frame (or only the one forced by
+    ``config.motion``) and the lowest robust BIC-like score (:func:`score_fits`) wins; translating fits are scored
+    after a screening adjustment, and the winner's is then completed."""
     if config.max_keyframes and obs.num_frames > config.max_keyframes:
         return _solve_keyframes(obs, width, height, config)
+    if config.motion not in ("auto", "static", "rotation", "translating"):
+        raise InputError(f"--config.solver.motion: unknown model {config.motion!r}; use auto, static, rotation or "
+                         "translating")
+    wanted = ("static", "rotation", "translating") if config.motion == "auto" else (config.motion,)
     timings: dict = {}
     cx, cy = width / 2.0, height / 2.0
     n, h = obs.num_frames, obs.num_points
@@ -196,75 +332,80 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     table = frame_table(obs)
     step = max(1, int(round(n / 60)))
     summary = motion_summary(table, width, height, cx, cy, step=step, seed=config.incremental.seed)
-    motion_px = _track_motion_px(obs)
-    timings["motion_analysis"] = time.perf_counter() - tic
-    if motion_px < config.static_motion_px:
-        return _static_result(obs, width, height, config, motion_px, timings)
     f_h = summary.focal_from_homographies
+    fits: list[ModelFit] = []
+    if "static" in wanted:
+        fits.append(_fit_static(obs, width, config))
+    timings["motion_analysis"] = time.perf_counter() - tic
+    rotation = None
+    if "rotation" in wanted or "translating" in wanted:
+        tic = time.perf_counter()
+        rotation = _fit_rotation(obs, summary, f_h if f_h is not None else config.focal_factors[0] * width, cx, cy,
+                                 config)
+        timings["rotation_model"] = time.perf_counter() - tic
+        if "rotation" in wanted:
+            fits.append(rotation)
+    if config.motion == "auto":
+        # prune: when the static model beats the rotation model, the camera's rotations explain no motion beyond
+        # the noise (in noise units: scale-free), so no translation is visible either
+        score_fits(fits, config.outlier_sigmas)
+        if fits[0].score <= rotation.score:
+            wanted = ("static", "rotation")
+    if "translating" in wanted:
+        focals = [f for f in (f_h, rotation.focal_px) if f is not None and 0.05 * width < f < 50 * width]
+        focals += [k * width for k in config.focal_factors]
+        fits += _translating_fits(obs, focals, rotation, cx, cy, config, timings)
+    if not fits:
+        raise InputError(f"--config.solver.motion {config.motion}: no {config.motion} reconstruction could be "
+                         "started from these tracks; use --config.solver.motion auto")
+    score_fits(fits, config.outlier_sigmas)
+    best = min(fits, key=lambda f: f.score)
+    per_model = {}
+    for f in sorted(fits, key=lambda f: f.score):
+        per_model.setdefault(f.name, f)
+    ranked = sorted(per_model.values(), key=lambda f: f.score)
+    choice = ", ".join(f"{f.name} {f.score:.0f}" for f in ranked)
+    why = f"model selection ({'forced' if config.motion != 'auto' else 'lowest score wins'}): {choice}"
+    warning = ""
+    if len(ranked) > 1 and ranked[1].score - ranked[0].score < config.close_score_fraction * abs(ranked[0].score):
+        warning = (f"{ranked[0].name} and {ranked[1].name} score within {config.close_score_fraction:.0%} "
+                   f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous; check the result "
+                   f"or force a model with --config.solver.motion")
+    models = [f.summary() for f in fits]
+    hypotheses = [{"model": f.name, "focal_init": f.focal_init, "focal_final": f.focal_px, "cost": f.cost}
+                  for f in fits if f.name != "static"]
+    if best.name == "static":
+        return _static_result(obs, width, height, config, _track_motion_px(obs), timings, models=models,
+                              why=why, warning=warning)
     tic = time.perf_counter()
-    parallax = choose_initial_pair(table, f_h or width, cx, cy, config.incremental)
-    pair_ratio = 1.0 if parallax is None else homography_inlier_ratio(table, parallax[0], parallax[1],
-                                                                        config.homography_threshold_px)
-    rotation = parallax is None or pair_ratio >= config.rotation_inlier_ratio or parallax[4] < config.min_parallax_deg
-    hypotheses: list = []
-    best = None
-    if not rotation:
-        focals = ([f_h] if f_h is not None else []) + [k * width for k in config.focal_factors]
-        finals: list[float] = []
-        init_time = ba_time = 0.0
-        for focal0 in focals:
-            t0 = time.perf_counter()
-            out = initialise_incremental(obs, focal0, cx, cy, config.incremental)
-            init_time += time.perf_counter() - t0
-            if out is None:
-                continue
-            rec, _, valid, _ = out
-            t0 = time.perf_counter()
-            valid = _retriangulate(rec, obs, valid)
-            rec, inlier, err, cost = _final_adjust(rec, obs, valid, config)
-            ba_time += time.perf_counter() - t0
-            hypotheses.append({"focal_init": focal0, "focal_final": rec.focal_px, "cost": cost})
-            # compare hypotheses by the robust cost per inlier observation, penalising dropped observations
-            score = cost / max(inlier.sum(), 1) * (len(inlier) / max(inlier.sum(), 1)) ** 2
-            if best is None or score < best[0]:
-                best = (score, rec, valid, inlier, err)
-            if any(abs(rec.focal_px - f) < config.focal_agreement * f for f in finals):
-                break
-            finals.append(rec.focal_px)
-        timings["initialise"] = init_time
-        timings["bundle_adjustment"] = ba_time
-    if best is not None:
-        _, rec, valid, inlier, err = best
-        motion = "translating"
-        message = f"translating camera; {len(hypotheses)} focal hypothesis(es) tried"
-    else:  # rotation-dominant, or no frame pair could start an incremental reconstruction
-        tic = time.perf_counter()
-        focal0 = f_h if f_h is not None else config.focal_factors[0] * width
-        rec = initialise_rotation(obs, summary, focal0, cx, cy)
-        timings["initialise"] = timings.get("initialise", 0.0) + time.perf_counter() - tic
-        tic = time.perf_counter()
+    if best.name == "translating":  # the screening adjustment, completed
+        refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
+                                   max_iterations=config.final_iterations)
+        fits[fits.index(best)] = best = refined
+        score_fits(fits, config.outlier_sigmas)
+        models = [f.summary() for f in fits]
+    rec, inlier, err = best.rec, best.inlier, best.err
+    if best.name == "rotation":
         valid = np.zeros(h, bool)
         valid[np.unique(obs.point)] = True
-        rec, inlier, err, cost = _rotation_adjust(rec, obs, valid, config)
-        hypotheses.append({"focal_init": focal0, "focal_final": rec.focal_px, "cost": cost})
-        motion = "rotation"
-        why = (f"a homography explains {pair_ratio:.0%} of the tracks between the widest frame pair" if rotation
-               else "no frame pair could start an incremental reconstruction")
-        message = (f"rotation-dominant video ({why}): rotation-only initialisation, translations regularised "
-                   "towards 0")
-        timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+        rec, inlier, err, _ = _rotation_adjust(rec, obs, valid, config, rounds=1)
         valid = np.zeros(h, bool)
         valid[np.unique(obs.point[inlier])] = True
+        message = (f"rotation-dominant video: rotation-only model, translations then regularised towards 0; {why}")
+    else:
+        valid = best.valid.copy()
+        message = f"translating camera ({best.init}, focal from {best.focal_init:.0f} px); {why}"
+    timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
     valid &= np.bincount(obs.point[inlier], minlength=h) >= 2
     rec = _normalise_gauge(rec, valid)
     points = np.where(valid[:, None], rec.points, 0.0)
     return SolveResult(w2c=make_w2c(rec.R, rec.t), focal_px=float(rec.focal_px), k1=float(rec.k1), cx=cx, cy=cy,
-                       points=points, point_valid=valid, obs_error_px=err, obs_inlier=inlier, motion=motion,
-                       message=message, timings_s=timings, hypotheses=hypotheses)
+                       points=points, point_valid=valid, obs_error_px=err, obs_inlier=inlier, motion=best.name,
+                       message=message, timings_s=timings, hypotheses=hypotheses, models=models, warning=warning)
 
 
 def _static_result(obs: Observations, width: int, height: int, config: SolverConfig, motion_px: float,
-                   timings: dict) -> SolveResult:
+                   timings: dict, models: list | None = None, why: str = "", warning: str = "") -> SolveResult:
     """Static camera: identity poses, a nominal focal, points on their mean viewing ray at unit depth."""
     n, h = obs.num_frames, obs.num_points
     focal = config.static_focal_factor * width
@@ -278,7 +419,7 @@ def _static_result(obs: Observations, width: int, height: int, config: SolverCon
     err = np.linalg.norm(obs.uv - uv[obs.point], axis=1)
     return SolveResult(w2c=np.repeat(np.eye(4)[None], n, 0), focal_px=focal, k1=0.0, cx=cx, cy=cy, points=points,
                        point_valid=valid, obs_error_px=err, obs_inlier=np.ones(len(err), bool), motion="static",
-                       message=(f"static camera: tracks move {motion_px:.2f} px (< {config.static_motion_px} px); "
-                                f"poses are the identity and the focal ({focal:.1f} px = {config.static_focal_factor}"
-                                " x width) is unobservable, so it is a nominal value"),
-                       timings_s=timings)
+                       message=(f"static camera: tracks move {motion_px:.2f} px (median first-to-last); poses are the "
+                                f"identity and the focal ({focal:.1f} px = {config.static_focal_factor} x width) is "
+                                f"unobservable, so it is a nominal value" + (f"; {why}" if why else "")),
+                       timings_s=timings, models=models or [], warning=warning)

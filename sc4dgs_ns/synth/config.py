@@ -29,7 +29,7 @@ class SynthConfig:
     preset: Preset = "orbit"
     """Camera path: 'orbit' (arc around the scene, strong parallax), 'rotate' (rotation-dominant, tiny translation),
     'static' (camera still, only the objects move), 'long' (800+ frames, slow orbit and translation), 'rig' (few
-    cameras side by side over 4.8 m, each aimed at the scene, as from a multi-camera rig), 'slow_orbit' (a 4 degree
+    cameras side by side over 4.8 m, each aimed at the scene, as from a multi-camera rig), 'slow_orbit' (an 8 degree
     arc: sub-pixel motion per frame)."""
     layout: Layout = "room"
     """Static content: 'room' (walls, boxes and pillars), 'box_room' (only the flat walls, floor and ceiling),

@@ -31,7 +31,7 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
     * long: 100 degree arc whose radius (3.2-4.2 m) and height (0.15-0.75 m) vary, with a drifting target.
     * rig: cameras evenly spaced on a 4.8 m sideways line 3.6 m from the scene centre, heights and aim points
       staggered by a few centimetres to decimetres (a hand-placed multi-camera rig), one frame per camera.
-    * slow_orbit: the orbit's radius and height over a 4 degree arc (a fraction of a pixel per frame).
+    * slow_orbit: the orbit's radius and height over an 8 degree arc (a fraction of a pixel per frame).
     """
     s = np.linspace(0.0, 1.0, num_frames)  # [N] path parameter
     if preset == "orbit":
@@ -60,7 +60,7 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
                        axis=1)
         target = SCENE_TARGET + np.stack([0.3 * np.sin(1.3 * k), 0.15 * np.cos(2.9 * k), np.zeros_like(s)], axis=1)
     elif preset == "slow_orbit":
-        theta = np.deg2rad(-2.0 + 4.0 * s)
+        theta = np.deg2rad(-4.0 + 8.0 * s)
         eye = np.stack([3.6 * np.sin(theta), 0.45 + 0.02 * np.sin(np.pi * s), 3.6 * np.cos(theta)], axis=1)
         target = np.broadcast_to(SCENE_TARGET, eye.shape)
     else:

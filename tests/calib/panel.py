@@ -1,0 +1,86 @@
+"""Randomised acceptance panel of camera-motion classes: scenes drawn from seeds over the sc4dgs-synth presets and
+layouts (sizes, focal lengths, frame counts), the targets per class, and how to score a calibration (shared by
+tests/calib/test_panel.py and bench/bench_panel.py)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sc4dgs_ns.calib.export import camera_set
+from sc4dgs_ns.calib.metrics import camera_metrics
+from sc4dgs_ns.synth.config import SynthConfig
+
+CLASSES = {
+    "translating": [("orbit", "room"), ("orbit", "box_room"), ("rig", "facade"), ("orbit", "distant"),
+                    ("slow_orbit", "room"), ("orbit", "facade"), ("long", "box_room")],
+    "rotation": [("rotate", "box_room"), ("rotate", "room"), ("rotate", "facade")],
+    "static": [("static", "room"), ("static", "box_room")],
+}
+"""(preset, layout) pairs per motion class."""
+
+WIDTHS = (96, 160, 240, 320, 480, 640, 960)
+TEXTURES = ("waves", "patches", "bricks")
+
+
+@dataclass
+class PanelScene:
+    name: str
+    motion: str  # the class the calibration must find
+    config: SynthConfig
+
+
+def draw_scene(seed: int, motion: str, max_width: int = 960, max_frames: int = 120) -> PanelScene:
+    """One scene of class ``motion`` drawn from ``seed``: preset and layout of the class, width 96-``max_width``
+    (4:3, or 16:9 for the rig), focal 0.5-1.5 x width, 12-``max_frames`` frames (12 for the rig), texture."""
+    rng = np.random.default_rng([seed, 90])
+    preset, layout = CLASSES[motion][int(rng.integers(len(CLASSES[motion])))]
+    widths = [w for w in WIDTHS if w <= max_width]
+    width = int(widths[int(rng.integers(len(widths)))])
+    height = int(round(width * (9 / 16 if preset == "rig" else 3 / 4)))
+    focal = float(rng.uniform(0.5, 1.5)) * width
+    frames = 12 if preset == "rig" else int(rng.integers(12 if motion != "translating" else 24, max_frames + 1))
+    texture = TEXTURES[int(rng.integers(len(TEXTURES)))]
+    config = SynthConfig(preset=preset, layout=layout, texture=texture, width=width, height=height,
+                         num_frames=frames, focal_px=focal, supersample=1, seed=seed)
+    return PanelScene(f"s{seed}-{preset}-{layout}-{width}px-{frames}f", motion, config)
+
+
+def panel(seeds: range, max_width: int = 960, max_frames: int = 120) -> list[PanelScene]:
+    """Scenes cycling through the classes (translating, rotation, translating, static, ...) over ``seeds``."""
+    order = ("translating", "rotation", "translating", "static")
+    return [draw_scene(s, order[k % len(order)], max_width, max_frames) for k, s in enumerate(seeds)]
+
+
+def score(w2c: np.ndarray, focal_px: float, gt_w2c: np.ndarray, gt_focal_px: float, width: int, height: int):
+    """Camera metrics (sc4dgs_ns.calib.metrics.CameraMetrics) of a calibration against the ground truth."""
+    n = len(w2c)
+    names, times = [f"{i:05d}.png" for i in range(n)], np.linspace(0, 1, n)
+    pred = camera_set(w2c, focal_px, width / 2, height / 2, width, height, names, times)
+    ref = camera_set(gt_w2c, gt_focal_px, width / 2, height / 2, width, height, names, times)
+    return camera_metrics(pred, ref)
+
+
+TARGETS = {"translating": {"focal": 0.01, "ate": 0.005}, "rotation": {"focal": 0.02, "rotation_deg": 0.3}}
+"""Acceptance per class (issue 9): relative focal error, ATE / extent, median rotation error."""
+
+
+def failures(motion_found: str, expected: str, metrics, registered: np.ndarray) -> list[str]:
+    """What misses the targets (empty: the scene passes)."""
+    out = []
+    if not registered.all():
+        out.append(f"{int((~registered).sum())} frame(s) not registered")
+    if motion_found != expected:
+        out.append(f"motion {motion_found} instead of {expected}")
+        return out
+    target = TARGETS.get(expected)
+    if target is None:
+        return out
+    if metrics.focal_relative_error >= target["focal"]:
+        out.append(f"focal error {100 * metrics.focal_relative_error:.2f} %")
+    if "ate" in target and not metrics.ate_relative < target["ate"]:
+        out.append(f"ATE {100 * metrics.ate_relative:.2f} % of the extent")
+    if "rotation_deg" in target and metrics.rotation_error_deg_median >= target["rotation_deg"]:
+        out.append(f"rotation error {metrics.rotation_error_deg_median:.3f} deg")
+    return out

@@ -1,0 +1,58 @@
+"""Randomised acceptance panel (issue 9): scenes drawn from seeds over the presets, layouts, sizes (96-960 px),
+focal lengths (0.5-1.5 x width) and frame counts; each is calibrated without ground truth and must reach its motion
+class and the class's targets. Most scenes use tracks projected from the ground-truth geometry (noise + outliers);
+two are rendered and go through SPE."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sc4dgs_ns.calib.config import CalibrationConfig, SolverConfig
+from sc4dgs_ns.calib.initialise import tracks_to_observations
+from sc4dgs_ns.calib.pipeline import calibrate_scene
+from sc4dgs_ns.calib.solve import solve
+from sc4dgs_ns.synth.config import SynthConfig
+from sc4dgs_ns.synth.generate import generate_scene
+from sc4dgs_ns.synth.ground_truth import load_ground_truth
+
+from panel import PanelScene, failures, panel, score
+from synthetic_tracks import scene_tracks
+
+TRACK_SCENES = panel(range(100, 112), max_frames=40)
+
+
+def _registered(result, obs) -> np.ndarray:
+    """Frames with a finite pose and at least 6 inlier observations [N] bool."""
+    count = np.bincount(obs.frame[result.obs_inlier], minlength=obs.num_frames)
+    return np.isfinite(result.w2c).all((1, 2)) & (count >= 6)
+
+
+@pytest.mark.parametrize("scene", TRACK_SCENES, ids=[s.name for s in TRACK_SCENES])
+def test_panel_scene_from_tracks(scene: PanelScene):
+    c = scene.config
+    n = c.resolved_num_frames()
+    span = (n, n) if c.preset == "rig" else (8, 30)
+    st = scene_tracks(c, per_frame=60, noise_px=0.2, outlier_fraction=0.01, span=span, seed=c.seed)
+    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
+    result = solve(obs, st.width, st.height, SolverConfig())
+    m = score(result.w2c, result.focal_px, st.w2c, st.focal_px, st.width, st.height)
+    assert not failures(result.motion, scene.motion, m, _registered(result, obs)), result.message
+    assert {f["model"] for f in result.models} >= ({"static", "rotation"} if scene.motion == "static"
+                                                     else {"static", "rotation", "translating"})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset,layout,texture,motion", [("orbit", "box_room", "patches", "translating"),
+                                                          ("rotate", "box_room", "bricks", "rotation")])
+def test_panel_rendered_small_scene(tmp_path, preset, layout, texture, motion):
+    """The issue's small box room (96x72, 24 frames), rendered and through SPE: a translating orbit must not be
+    called static, and a pan must stay a rotation."""
+    config = SynthConfig(preset=preset, layout=layout, texture=texture, width=96, height=72, num_frames=24,
+                         supersample=2, seed=7)
+    scene = generate_scene(config, tmp_path / "scene", show_progress=False)
+    result = calibrate_scene(scene, tmp_path / "out", CalibrationConfig(), progress=False)
+    gt = load_ground_truth(scene)
+    m = score(result.cameras.w2c, result.focal_px, gt.w2c, gt.focal_px, 96, 72)
+    assert result.motion == motion, result.message
+    assert m.focal_relative_error < (0.02 if motion == "translating" else 0.02), result.message
