@@ -40,8 +40,8 @@ class SolverConfig:
 
     focal_factors: tuple[float, ...] = (0.6, 1.2, 2.4)
     """Focal hypotheses (x image width) tried besides the homography estimate; the lowest final cost wins."""
-    focal_agreement: float = 0.005
-    """Stop trying hypotheses once two converge to focals this close (relative)."""
+    screen_focal_agreement: float = 0.05
+    """Stop trying translating starts once two screen to focals this close (relative)."""
     motion: Literal["auto", "static", "rotation", "translating"] = "auto"
     """Camera model: auto fits static, rotation-only and translating models to all frames and keeps the lowest
     robust BIC-like score (every model tried is listed in calibration.json); the others force that model."""

@@ -188,7 +188,7 @@ def _solve_keyframes(obs: Observations, width: int, height: int, config: SolverC
                        timings_s=timings, hypotheses=key_result.hypotheses)
 
 
-@dataclass
+@dataclass(eq=False)
 class ModelFit:
     """One camera model fitted to all the tracks, with what model selection needs."""
 
@@ -287,7 +287,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                       config: SolverConfig, timings: dict) -> list[ModelFit]:
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
     that reaches planar or distant scenes under translation, where a homography also explains two views), then
-    incremental reconstructions for each focal hypothesis until one converges to a focal already found."""
+    incremental reconstructions for each focal hypothesis until one screens to a focal already found."""
     fits: list[ModelFit] = []
     if rotation is not None:
         tic = time.perf_counter()
@@ -306,7 +306,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         tic = time.perf_counter()
         fit = _fit_translating(rec, valid, obs, config, "incremental (essential matrix, PnP)", focal0)
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
-        agrees = any(abs(fit.focal_px - f.focal_px) < config.focal_agreement * f.focal_px for f in fits)
+        agrees = any(abs(fit.focal_px - f.focal_px) < config.screen_focal_agreement * f.focal_px for f in fits)
         fits.append(fit)
         if agrees:
             break
@@ -381,7 +381,8 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     if best.name == "translating":  # the screening adjustment, completed
         refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
-        fits[fits.index(best)] = best = refined
+        fits = [refined if f is best else f for f in fits]
+        best = refined
         score_fits(fits, config.outlier_sigmas)
         models = [f.summary() for f in fits]
     rec, inlier, err = best.rec, best.inlier, best.err

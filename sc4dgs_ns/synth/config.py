@@ -7,14 +7,14 @@ from typing import Literal, Optional
 
 from sc4dgs_ns.errors import InputError
 
-Preset = Literal["orbit", "rotate", "static", "long", "rig", "slow_orbit"]
+Preset = Literal["orbit", "rotate", "static", "long", "rig", "slow_orbit", "pan"]
 Layout = Literal["room", "box_room", "facade", "distant"]
 TextureStyle = Literal["waves", "patches", "bricks"]
 
-PRESET_NUM_FRAMES = {"orbit": 60, "rotate": 60, "static": 40, "long": 800, "rig": 12, "slow_orbit": 120}
+PRESET_NUM_FRAMES = {"orbit": 60, "rotate": 60, "static": 40, "long": 800, "rig": 12, "slow_orbit": 120, "pan": 60}
 """Frames per preset when :attr:`SynthConfig.num_frames` is None."""
 
-PRESET_FOCAL_OVER_WIDTH = {"orbit": 0.8, "rotate": 0.8, "static": 0.8, "long": 0.75, "rig": 0.8, "slow_orbit": 0.8}
+PRESET_FOCAL_OVER_WIDTH = {"orbit": 0.8, "rotate": 0.8, "static": 0.8, "long": 0.75, "rig": 0.8, "slow_orbit": 0.8, "pan": 0.8}
 """Focal length in units of the image width per preset when :attr:`SynthConfig.focal_px` is None."""
 
 FPS = 30.0
@@ -29,8 +29,8 @@ class SynthConfig:
     preset: Preset = "orbit"
     """Camera path: 'orbit' (arc around the scene, strong parallax), 'rotate' (rotation-dominant, tiny translation),
     'static' (camera still, only the objects move), 'long' (800+ frames, slow orbit and translation), 'rig' (few
-    cameras side by side over 4.8 m, each aimed at the scene, as from a multi-camera rig), 'slow_orbit' (an 8 degree
-    arc: sub-pixel motion per frame)."""
+    cameras side by side over 4.8 m, each aimed at the scene, as from a multi-camera rig), 'slow_orbit' (a 16 degree
+    arc over 120 frames: sub-pixel motion per frame), 'pan' (tripod pan: pure rotation)."""
     layout: Layout = "room"
     """Static content: 'room' (walls, boxes and pillars), 'box_room' (only the flat walls, floor and ceiling),
     'facade' (one large wall with a floor and a small box in front), 'distant' (a background 40-60 m away with a
@@ -43,7 +43,7 @@ class SynthConfig:
     height: int = 240
     """Image height in pixels."""
     num_frames: Optional[int] = None
-    """Number of frames (None: the preset's default; orbit 60, rotate 60, static 40, long 800, rig 12, slow_orbit 120)."""
+    """Number of frames (None: the preset's default; orbit 60, rotate 60, static 40, long 800, rig 12, slow_orbit 120, pan 60)."""
     focal_px: Optional[float] = None
     """Focal length in pixels, shared by fx and fy (None: the preset's default, 0.75-0.8 x width)."""
     noise_std: float = 0.0

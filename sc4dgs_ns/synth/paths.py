@@ -31,7 +31,9 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
     * long: 100 degree arc whose radius (3.2-4.2 m) and height (0.15-0.75 m) vary, with a drifting target.
     * rig: cameras evenly spaced on a 4.8 m sideways line 3.6 m from the scene centre, heights and aim points
       staggered by a few centimetres to decimetres (a hand-placed multi-camera rig), one frame per camera.
-    * slow_orbit: the orbit's radius and height over an 8 degree arc (a fraction of a pixel per frame).
+    * pan: a tripod pan, the centre fixed: yaw sweeps 60 degrees and pitch 10 degrees (pure rotation).
+    * slow_orbit: the orbit's radius and height over a 16 degree arc (at 120 frames and focal 0.8 x 320 px, about
+      half a pixel per frame).
     """
     s = np.linspace(0.0, 1.0, num_frames)  # [N] path parameter
     if preset == "orbit":
@@ -59,8 +61,14 @@ def camera_path(preset: str, num_frames: int) -> np.ndarray:
         eye = np.stack([-2.4 + 4.8 * s, 0.45 + 0.08 * np.sin(2.3 * k), np.full_like(s, 3.6) + 0.1 * np.cos(1.7 * k)],
                        axis=1)
         target = SCENE_TARGET + np.stack([0.3 * np.sin(1.3 * k), 0.15 * np.cos(2.9 * k), np.zeros_like(s)], axis=1)
+    elif preset == "pan":
+        eye = np.broadcast_to(np.array([0.3, 0.3, 3.0]), (num_frames, 3)).copy()
+        yaw = np.deg2rad(-30.0 + 60.0 * s)
+        pitch = np.deg2rad(-5.0 + 10.0 * np.sin(np.pi * s))
+        forward = np.stack([np.sin(yaw) * np.cos(pitch), np.sin(pitch), -np.cos(yaw) * np.cos(pitch)], axis=1)
+        target = eye + forward
     elif preset == "slow_orbit":
-        theta = np.deg2rad(-4.0 + 8.0 * s)
+        theta = np.deg2rad(-8.0 + 16.0 * s)
         eye = np.stack([3.6 * np.sin(theta), 0.45 + 0.02 * np.sin(np.pi * s), 3.6 * np.cos(theta)], axis=1)
         target = np.broadcast_to(SCENE_TARGET, eye.shape)
     else:

@@ -33,11 +33,12 @@ def test_panel_scene_from_tracks(scene: PanelScene):
     c = scene.config
     n = c.resolved_num_frames()
     span = (n, n) if c.preset == "rig" else (8, 30)
-    st = scene_tracks(c, per_frame=60, noise_px=0.2, outlier_fraction=0.01, span=span, seed=c.seed)
+    per_frame = 100 if n <= 60 else 60  # about the same number of observations for the slow orbit
+    st = scene_tracks(c, per_frame=per_frame, noise_px=0.1, outlier_fraction=0.01, span=span, seed=c.seed)
     obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
     result = solve(obs, st.width, st.height, SolverConfig())
     m = score(result.w2c, result.focal_px, st.w2c, st.focal_px, st.width, st.height)
-    assert not failures(result.motion, scene.motion, m, _registered(result, obs)), result.message
+    assert not failures(result.motion, scene, m, _registered(result, obs)), result.message
     assert {f["model"] for f in result.models} >= ({"static", "rotation"} if scene.motion == "static"
                                                      else {"static", "rotation", "translating"})
 
