@@ -1,7 +1,8 @@
 """Randomised acceptance panel (issue 9): scenes drawn from seeds over the presets, layouts, sizes (96-960 px),
 focal lengths (0.5-1.5 x width) and frame counts; each is calibrated without ground truth and must reach its motion
 class and the class's targets. Most scenes use tracks projected from the ground-truth geometry (noise + outliers);
-two are rendered and go through SPE."""
+two are rendered and go through SPE. The track noise, 0.05 px per axis, is about what SPE reaches on the generator's
+renders (0.04 px rms inlier error at 320x240)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ def test_panel_scene_from_tracks(scene: PanelScene):
     n = c.resolved_num_frames()
     span = (n, n) if c.preset == "rig" else (8, 30)
     per_frame = 100 if n <= 60 else 60  # about the same number of observations for the slow orbit
-    st = scene_tracks(c, per_frame=per_frame, noise_px=0.1, outlier_fraction=0.01, span=span, seed=c.seed)
+    st = scene_tracks(c, per_frame=per_frame, noise_px=0.05, outlier_fraction=0.01, span=span, seed=c.seed)
     obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
     result = solve(obs, st.width, st.height, SolverConfig())
     m = score(result.w2c, result.focal_px, st.w2c, st.focal_px, st.width, st.height)
