@@ -2,8 +2,8 @@
 
 * :func:`tracks_to_observations` turns ``tracks.npz`` arrays into one row per (frame, point) sighting and rejects
   frames that cannot be calibrated (too few tracked points) with an :class:`InputError` naming them.
-* :func:`motion_summary` measures how the camera moves (static / rotation-dominant / translating) and estimates the
-  focal from inter-frame homographies (``H ~ K R K^-1`` under rotation).
+* :func:`motion_summary` chains inter-frame homographies and estimates the focal from them (``H ~ K R K^-1`` under
+  rotation): the start of the rotation-only model (the camera model itself is chosen by fitting, in solve.py).
 * :func:`initialise_incremental` (translating video): essential-matrix initial pair, sequential PnP registration
   along the video, multi-view triangulation and periodic bundle adjustment, for one focal hypothesis.
 * :func:`initialise_rotation` (rotation-dominant video): rotations chained from homographies, points as far
@@ -131,15 +131,6 @@ def motion_summary(table, width: int, height: int, cx: float, cy: float, step: i
     return MotionSummary(pairs, Hs, float(np.median(ratios)) if ratios else 0.0,
                          float(np.median(motions)) if motions else 0.0, float(np.max(motions)) if motions else 0.0,
                          focal)
-
-
-def homography_inlier_ratio(table, i: int, j: int, threshold_px: float) -> float:
-    """Fraction of the tracks shared by frames i and j that one RANSAC homography explains."""
-    _, a, b = common(table, i, j)
-    if len(a) < 8:
-        return 0.0
-    H, mask = cv2.findHomography(a, b, cv2.RANSAC, threshold_px, maxIters=1000, confidence=0.999)
-    return 0.0 if H is None else float(mask.mean())
 
 
 def triangulate(rays: np.ndarray, R: np.ndarray, t: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -80,3 +80,13 @@ def test_malformed_tracks_raise_input_error(tmp_path):
                            times=np.zeros(3), config_json=np.asarray("{}"))
     with pytest.raises(InputError, match="points_2d must be"):
         calibrate_tracks_file(path, tmp_path / "out")
+
+
+def test_calibration_json_lists_the_models_tried(tracks, tmp_path):
+    path, _, ref = tracks
+    calibrate_tracks_file(path, tmp_path, reference=ref)
+    selection = json.loads((tmp_path / "calibration.json").read_text())["model_selection"]
+    assert selection["requested"] == "auto" and selection["chosen"] == "translating"
+    assert {m["model"] for m in selection["models"]} == {"static", "rotation", "translating"}
+    for m in selection["models"]:
+        assert {"score", "cost", "focal_px", "inlier_share"} <= set(m)

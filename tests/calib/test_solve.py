@@ -68,3 +68,33 @@ def test_long_video_keyframe_strategy_registers_every_frame():
     ref = camera_set(st.w2c, st.focal_px, st.width / 2, st.height / 2, st.width, st.height, names, times)
     m = camera_metrics(pred, ref)
     assert m.focal_relative_error < 0.01 and m.ate_relative < 0.005 and m.rpe_rotation_deg_median < 0.1
+
+
+def test_every_model_is_scored_and_a_model_can_be_forced():
+    st = make_tracks("orbit", 24, seed=6)
+    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
+    auto = solve(obs, st.width, st.height, SolverConfig())
+    scores = {}
+    for f in auto.models:
+        scores.setdefault(f["model"], f["score"])
+        assert 0 < f["inlier_share"] <= 1 and np.isfinite(f["focal_px"]) and f["num_params"] > 0
+    assert set(scores) == {"static", "rotation", "translating"}
+    assert auto.motion == "translating" and scores["translating"] < min(scores["rotation"], scores["static"])
+    forced = solve(obs, st.width, st.height, SolverConfig(motion="rotation"))
+    assert forced.motion == "rotation" and {f["model"] for f in forced.models} == {"rotation"}
+    assert "forced" in forced.message
+    with pytest.raises(InputError, match="--config.solver.motion"):
+        solve(obs, st.width, st.height, SolverConfig(motion="dolly"))
+
+
+def test_model_score_counts_parameters_and_caps_outliers():
+    from sc4dgs_ns.calib.solve import ModelFit, num_model_params, score_fits
+
+    err = np.full(1000, 0.5)
+    err[:10] = 100.0  # outliers cost the cap, not their size
+    fits = [ModelFit(name, "", None, np.ones(50, bool), np.ones(1000, bool), err.copy(), 0.0, 1.0, 1.0,
+                     num_model_params(name, 10, 50)) for name in ("static", "translating")]
+    score_fits(fits, outlier_sigmas=3.0)
+    assert fits[0].residual_term == pytest.approx(fits[1].residual_term)
+    assert fits[1].score - fits[0].score == pytest.approx(np.log(2000) * (fits[1].num_params - fits[0].num_params))
+    assert fits[0].residual_term == pytest.approx(990 * 2 * np.log(2) + 10 * 9.0)  # sigma^2 = median e^2 / 2 ln 2
