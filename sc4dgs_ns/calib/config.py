@@ -40,6 +40,8 @@ class SolverConfig:
 
     focal_factors: tuple[float, ...] = (0.6, 1.2, 2.4)
     """Focal hypotheses (x image width) tried besides the homography estimate; the lowest final cost wins."""
+    max_incremental_starts: int = 3
+    """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
     """Stop trying translating starts once two screen to focals this close (relative)."""
     motion: Literal["auto", "static", "rotation", "translating"] = "auto"

@@ -287,8 +287,8 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                       config: SolverConfig, timings: dict) -> list[ModelFit]:
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
     that reaches planar or distant scenes under translation, where a homography also explains two views), then
-    incremental reconstructions from its focal and each focal hypothesis until one screens to a focal already
-    found."""
+    incremental reconstructions from its focal and the focal hypotheses (at most ``config.max_incremental_starts``)
+    until one screens to a focal already found."""
     fits: list[ModelFit] = []
     if rotation is not None:
         tic = time.perf_counter()
@@ -298,7 +298,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                                      "and depths freed", rotation.focal_px))
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
-    for focal0 in focals:
+    for focal0 in focals[: config.max_incremental_starts]:
         tic = time.perf_counter()
         out = initialise_incremental(obs, focal0, cx, cy, config.incremental)
         timings["initialise"] = timings.get("initialise", 0.0) + time.perf_counter() - tic

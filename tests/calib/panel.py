@@ -36,8 +36,7 @@ class PanelScene:
 def draw_scene(seed: int, motion: str, max_width: int = 960, max_frames: int = 120) -> PanelScene:
     """One scene of class ``motion`` drawn from ``seed``: preset and layout of the class, width 96-``max_width``
     (4:3, or 16:9 for the rig; 320 at least for the hand-held rotate), focal 0.5-1.5 x width, 12-``max_frames``
-    frames (24 at least when translating; 12 for the rig; 90-120 for the slow orbit, whose 16 degrees need them to
-    fix the focal to 1 %), texture."""
+    frames (24 at least when translating; 12 for the rig; 60 at least for the slow orbit), texture."""
     rng = np.random.default_rng([seed, 90])
     preset, layout = CLASSES[motion][int(rng.integers(len(CLASSES[motion])))]
     widths = [w for w in WIDTHS if w <= max_width]
@@ -46,7 +45,7 @@ def draw_scene(seed: int, motion: str, max_width: int = 960, max_frames: int = 1
         width = max(width, min(320, max_width))
     height = int(round(width * (9 / 16 if preset == "rig" else 3 / 4)))
     focal = float(rng.uniform(0.5, 1.5)) * width
-    low = {"rig": 12, "slow_orbit": 90}.get(preset, 12 if motion != "translating" else 24)
+    low = {"rig": 12, "slow_orbit": 60}.get(preset, 12 if motion != "translating" else 24)
     frames = int(rng.integers(low, max(low, max_frames) + 1)) if preset != "rig" else 12
     texture = TEXTURES[int(rng.integers(len(TEXTURES)))]
     config = SynthConfig(preset=preset, layout=layout, texture=texture, width=width, height=height,
