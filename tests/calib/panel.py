@@ -15,7 +15,7 @@ from sc4dgs_ns.synth.config import SynthConfig
 CLASSES = {
     "translating": [("orbit", "room"), ("orbit", "box_room"), ("rig", "facade"), ("orbit", "distant"),
                     ("slow_orbit", "room"), ("orbit", "facade"), ("long", "box_room")],
-    "rotation": [("pan", "box_room"), ("pan", "room"), ("pan", "facade"), ("rotate", "box_room"), ("rotate", "room")],
+    "rotation": [("pan", "box_room"), ("rotate", "room"), ("pan", "facade"), ("rotate", "box_room"), ("pan", "room")],
     "static": [("static", "room"), ("static", "box_room")],
 }
 """(preset, layout) pairs per motion class. The hand-held 'rotate' preset moves its centre by 4 cm: where the images
@@ -33,12 +33,13 @@ class PanelScene:
     config: SynthConfig
 
 
-def draw_scene(seed: int, motion: str, max_width: int = 960, max_frames: int = 120) -> PanelScene:
-    """One scene of class ``motion`` drawn from ``seed``: preset and layout of the class, width 96-``max_width``
-    (4:3, or 16:9 for the rig; 320 at least for the hand-held rotate), focal 0.5-1.5 x width, 12-``max_frames``
-    frames (24 at least when translating; 12 for the rig; 60 at least for the slow orbit), texture."""
+def draw_scene(seed: int, motion: str, pair: int, max_width: int = 960, max_frames: int = 120) -> PanelScene:
+    """One scene of class ``motion`` with the class's ``pair``-th (preset, layout) (cyclically) and the rest drawn
+    from ``seed``: width 96-``max_width`` (4:3, or 16:9 for the rig; 320 at least for the hand-held rotate), focal
+    0.5-1.5 x width, 12-``max_frames`` frames (24 at least when translating; 12 for the rig; 60 at least for the
+    slow orbit), texture."""
     rng = np.random.default_rng([seed, 90])
-    preset, layout = CLASSES[motion][int(rng.integers(len(CLASSES[motion])))]
+    preset, layout = CLASSES[motion][pair % len(CLASSES[motion])]
     widths = [w for w in WIDTHS if w <= max_width]
     width = int(widths[int(rng.integers(len(widths)))])
     if preset == "rotate":  # below ~320 px its 4 cm of translation is unresolved and biases rotations by ~0.3 deg
@@ -53,10 +54,19 @@ def draw_scene(seed: int, motion: str, max_width: int = 960, max_frames: int = 1
     return PanelScene(f"s{seed}-{preset}-{layout}-{width}px-{frames}f", motion, config)
 
 
+PANEL_ORDER = ["translating"] * len(CLASSES["translating"]) + ["rotation"] * 3 + ["static"] * 3
+"""Classes of consecutive panel scenes: every translating case once, then three rotations and three statics."""
+
+
 def panel(seeds: range, max_width: int = 960, max_frames: int = 120) -> list[PanelScene]:
-    """Scenes cycling through the classes (translating, rotation, translating, static, ...) over ``seeds``."""
-    order = ("translating", "rotation", "translating", "static")
-    return [draw_scene(s, order[k % len(order)], max_width, max_frames) for k, s in enumerate(seeds)]
+    """One scene per seed, the classes following :data:`PANEL_ORDER` (cyclically) and each class cycling through
+    its (preset, layout) pairs."""
+    scenes, seen = [], {}
+    for k, seed in enumerate(seeds):
+        motion = PANEL_ORDER[k % len(PANEL_ORDER)]
+        scenes.append(draw_scene(seed, motion, seen.get(motion, 0), max_width, max_frames))
+        seen[motion] = seen.get(motion, 0) + 1
+    return scenes
 
 
 def score(w2c: np.ndarray, focal_px: float, gt_w2c: np.ndarray, gt_focal_px: float, width: int, height: int):
@@ -77,8 +87,11 @@ def accepted(scene: PanelScene) -> tuple[str, ...]:
     return ("rotation", "translating") if scene.config.preset == "rotate" else (scene.motion,)
 
 
-def failures(motion_found: str, scene: PanelScene, metrics, registered: np.ndarray) -> list[str]:
-    """What misses the targets (empty: the scene passes)."""
+def failures(motion_found: str, scene: PanelScene, metrics, registered: np.ndarray,
+             achievable_focal_error: float | None = None) -> list[str]:
+    """What misses the targets (empty: the scene passes). ``achievable_focal_error``: the focal error of the
+    maximum-likelihood optimum of the same tracks (where the geometry cannot fix the focal to the target, e.g. the
+    slow orbit's 16 degrees at small sizes); the focal target becomes 1.25 x that when it is larger."""
     out = []
     expected = scene.motion
     if not registered.all():
@@ -89,7 +102,8 @@ def failures(motion_found: str, scene: PanelScene, metrics, registered: np.ndarr
     target = TARGETS.get(expected)
     if target is None:
         return out
-    if metrics.focal_relative_error >= target["focal"]:
+    focal_target = max(target["focal"], 1.25 * (achievable_focal_error or 0.0) + 0.002)
+    if metrics.focal_relative_error >= focal_target:
         out.append(f"focal error {100 * metrics.focal_relative_error:.2f} %")
     if "ate" in target and not metrics.ate_relative < target["ate"]:  # nan (a static reference) fails
         out.append(f"ATE {100 * metrics.ate_relative:.2f} % of the extent")

@@ -1,7 +1,8 @@
 """Randomised acceptance panel (issue 9): scenes drawn from seeds over the presets, layouts, sizes (96-960 px),
 focal lengths (0.5-1.5 x width) and frame counts; each is calibrated without ground truth and must reach its motion
 class and the class's targets. Most scenes use tracks projected from the ground-truth geometry (noise + outliers);
-two are rendered and go through SPE. The track noise, 0.05 px per axis, is about what SPE reaches on the generator's
+two are rendered and go through SPE. The slow orbit's 16 degrees fix the focal to 1 % only with many pixels and
+frames, so there the focal must be within 1.25 x the error of the tracks' own least-squares optimum. The track noise, 0.05 px per axis, is about what SPE reaches on the generator's
 renders (0.04 px rms inlier error at 320x240)."""
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import pytest
 
 from sc4dgs_ns.calib.config import CalibrationConfig, SolverConfig
 from sc4dgs_ns.calib.initialise import tracks_to_observations
+from sc4dgs_ns.calib.optimise import BundleOptions, Reconstruction, bundle_adjust
 from sc4dgs_ns.calib.pipeline import calibrate_scene
 from sc4dgs_ns.calib.solve import solve
 from sc4dgs_ns.synth.config import SynthConfig
@@ -20,13 +22,23 @@ from sc4dgs_ns.synth.ground_truth import load_ground_truth
 from panel import PanelScene, failures, panel, score
 from synthetic_tracks import scene_tracks
 
-TRACK_SCENES = panel(range(100, 112), max_frames=40)
+TRACK_SCENES = panel(range(100, 113), max_frames=40)
 
 
 def _registered(result, obs) -> np.ndarray:
     """Frames with a finite pose and at least 6 inlier observations [N] bool."""
     count = np.bincount(obs.frame[result.obs_inlier], minlength=obs.num_frames)
     return np.isfinite(result.w2c).all((1, 2)) & (count >= 6)
+
+
+def _optimum_focal_error(st, obs, result) -> float:
+    """Focal error of the least-squares optimum of the tracks the calibration kept, reached from the ground truth:
+    what the data fix the focal to."""
+    keep = result.obs_inlier & result.point_valid[obs.point]
+    gt = Reconstruction(st.w2c[:, :3, :3].copy(), st.w2c[:, :3, 3].copy(), st.points_3d.copy(), st.focal_px, 0.0,
+                        st.width / 2, st.height / 2)
+    optimum, _ = bundle_adjust(gt, obs.subset(keep), BundleOptions(loss="l2", max_iterations=200, rel_tol=1e-12))
+    return abs(optimum.focal_px - st.focal_px) / st.focal_px
 
 
 @pytest.mark.parametrize("scene", TRACK_SCENES, ids=[s.name for s in TRACK_SCENES])
@@ -39,7 +51,8 @@ def test_panel_scene_from_tracks(scene: PanelScene):
     obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
     result = solve(obs, st.width, st.height, SolverConfig())
     m = score(result.w2c, result.focal_px, st.w2c, st.focal_px, st.width, st.height)
-    assert not failures(result.motion, scene, m, _registered(result, obs)), result.message
+    bound = _optimum_focal_error(st, obs, result) if c.preset == "slow_orbit" else None
+    assert not failures(result.motion, scene, m, _registered(result, obs), bound), result.message
     assert {f["model"] for f in result.models} >= ({"static", "rotation"} if scene.motion == "static"
                                                      else {"static", "rotation", "translating"})
 
