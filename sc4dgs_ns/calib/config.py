@@ -50,6 +50,10 @@ class SolverConfig:
     outlier_sigmas: float = 3.0
     """Model selection: an observation further than this many noise sigmas from a model's prediction costs the same
     whatever its error (robust term of the score)."""
+    min_parallax_sigmas: float = 100.0
+    """A translating fit may be chosen only when the parallax it explains (90th percentile over its points) reaches
+    this many noise sigmas: below it, track drift under a pure rotation (measured 30-35 sigmas on rendered pans)
+    could be explaining it."""
     close_score_fraction: float = 0.02
     """Warn when the two best models' scores differ by less than this fraction of the best score."""
     static_focal_factor: float = 1.0

@@ -204,12 +204,15 @@ class ModelFit:
     num_params: int
     score: float = float("nan")
     residual_term: float = float("nan")
+    parallax_px: float = 0.0  # 90th percentile over its points of the parallax its cameras see (pixels)
+    note: str = ""
 
     def summary(self) -> dict:
         return {"model": self.name, "init": self.init, "score": self.score, "residual_term": self.residual_term,
                 "penalty": self.score - self.residual_term, "num_params": self.num_params, "cost": self.cost,
                 "focal_init": self.focal_init, "focal_px": self.focal_px, "inlier_share": float(self.inlier.mean()),
-                "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0}
+                "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0,
+                "parallax_px": self.parallax_px, "note": self.note}
 
 
 def num_model_params(name: str, num_frames: int, num_points: int) -> int:
@@ -246,6 +249,23 @@ def score_fits(fits: list[ModelFit], outlier_sigmas: float) -> float:
     return var
 
 
+def parallax_px(rec: Reconstruction, obs: Observations, valid: np.ndarray, quantile: float = 0.9) -> float:
+    """The ``quantile`` over the valid points of the largest angle between the rays from the cameras that see a
+    point, times the focal: how many pixels of parallax a reconstruction's translations explain."""
+    from sc4dgs_ns.calib.initialise import _angles_deg
+
+    todo = [(p, f) for p, (f, _) in enumerate(point_table(obs)) if valid[p] and len(f) >= 2]
+    if not todo:
+        return 0.0
+    v_max = max(len(f) for _, f in todo)
+    frames, vis = np.zeros((len(todo), v_max), np.int64), np.zeros((len(todo), v_max), bool)
+    for k, (_, f) in enumerate(todo):
+        frames[k, : len(f)], vis[k, : len(f)] = f, True
+    ids = np.array([p for p, _ in todo])
+    angles = _angles_deg(rec.R[frames], rec.t[frames], rec.points[ids], vis)  # [P] degrees
+    return float(np.quantile(np.radians(angles), quantile) * rec.focal_px)
+
+
 def _fit_static(obs: Observations, width: int, config: SolverConfig) -> ModelFit:
     """Static model: every point stays at its median pixel."""
     h = obs.num_points
@@ -280,7 +300,8 @@ def _fit_translating(rec: Reconstruction, valid: np.ndarray, obs: Observations, 
                                            max_iterations=max_iterations or config.screen_iterations)
     valid = valid & (np.bincount(obs.point[inlier], minlength=obs.num_points) >= 2)
     return ModelFit("translating", init, rec, valid, inlier, err, cost, focal0, float(rec.focal_px),
-                    num_model_params("translating", obs.num_frames, int(valid.sum())))
+                    num_model_params("translating", obs.num_frames, int(valid.sum())),
+                    parallax_px=parallax_px(rec, obs, valid))
 
 
 def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit | None, cx: float, cy: float,
@@ -313,6 +334,21 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         if agrees:
             break
     return fits
+
+
+def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig) -> list[ModelFit]:
+    """The fits that may be chosen: a translating fit only when the parallax it explains reaches
+    ``config.min_parallax_sigmas`` noise sigmas (in noise units: scale-free). Tracks drift by tens of sigmas over
+    their length under a pure rotation (LK on rotating, perspective-distorted patches), and a translating model
+    absorbs that drift into depths and small translations; below that parallax the rotation model, whose final
+    adjustment still frees regularised translations, is the better-conditioned estimate. A forced model is always
+    eligible."""
+    floor = config.min_parallax_sigmas * np.sqrt(var_px2)
+    for f in fits:
+        if f.name == "translating" and config.motion == "auto" and f.parallax_px < floor:
+            f.note = (f"not eligible: parallax {f.parallax_px:.2f} px < {config.min_parallax_sigmas:.0f} noise "
+                      f"sigmas ({floor:.2f} px)")
+    return [f for f in fits if not f.note] or fits
 
 
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
@@ -360,10 +396,11 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     if not fits:
         raise InputError(f"--config.solver.motion {config.motion}: no {config.motion} reconstruction could be "
                          "started from these tracks; use --config.solver.motion auto")
-    score_fits(fits, config.outlier_sigmas)
-    best = min(fits, key=lambda f: f.score)
+    var = score_fits(fits, config.outlier_sigmas)
+    eligible = _eligible(fits, var, config)
+    best = min(eligible, key=lambda f: f.score)
     per_model = {}
-    for f in sorted(fits, key=lambda f: f.score):
+    for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
     ranked = sorted(per_model.values(), key=lambda f: f.score)
     choice = ", ".join(f"{f.name} {f.score:.0f}" for f in ranked)
@@ -386,15 +423,24 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         fits = [refined if f is best else f for f in fits]
         best = refined
         score_fits(fits, config.outlier_sigmas)
+        _eligible(fits, var, config)
         models = [f.summary() for f in fits]
     rec, inlier, err = best.rec, best.inlier, best.err
     if best.name == "rotation":
         valid = np.zeros(h, bool)
         valid[np.unique(obs.point)] = True
-        rec, inlier, err, _ = _rotation_adjust(rec, obs, valid, config, rounds=1)
+        # hand-held rotation: translations freed but pulled towards 0, kept when its score (3 more parameters a
+        # frame) is lower than the pure rotation's
+        held, held_inlier, held_err, _ = _rotation_adjust(rec, obs, valid, config, rounds=1)
+        held_score = (float(np.minimum(held_err ** 2 / var, config.outlier_sigmas ** 2).sum())
+                      + np.log(2 * len(held_err)) * (best.num_params + 3 * (n - 1)))
+        hand_held = held_score < best.score
+        if hand_held:
+            rec, inlier, err = held, held_inlier, held_err
         valid = np.zeros(h, bool)
         valid[np.unique(obs.point[inlier])] = True
-        message = (f"rotation-dominant video: rotation-only model, translations then regularised towards 0; {why}")
+        message = ("rotation-dominant video: rotation-only model" + (", translations then regularised towards 0"
+                                                                     if hand_held else "") + f"; {why}")
     else:
         valid = best.valid.copy()
         message = f"translating camera ({best.init}, focal from {best.focal_init:.0f} px); {why}"
