@@ -23,6 +23,7 @@ from rich.table import Table
 from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
 from sc4dgs_ns.calib.pipeline import calibrate_scene
+from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.synth.generate import generate_scene
 
 import bench_calibration as bc
@@ -69,9 +70,13 @@ def main() -> None:
             generate_scene(c, folder, show_progress=False)
         row = {"scene": scene.name, "class": scene.motion, "size": f"{c.width}x{c.height}",
                "frames": c.resolved_num_frames(), "focal_px": c.resolved_focal_px()}
-        ours = run_ours(folder, args.workdir)
-        row["pass"] = "; ".join(failures(ours["model"], scene, ours.pop("_metrics"), ours.pop("_registered"))) or "yes"
-        row.update(ours)
+        try:
+            ours = run_ours(folder, args.workdir)
+            row["pass"] = "; ".join(failures(ours["model"], scene, ours.pop("_metrics"),
+                                             ours.pop("_registered"))) or "yes"
+            row.update(ours)
+        except InputError as error:  # e.g. SPE keeps too few points in some frame of a tiny image
+            row.update(model="error", reg=0, **{"pass": str(error).split(": ", 1)[-1][:80]})
         if not args.no_colmap:
             col = cb.run_colmap(folder, args.workdir)
             row.update(colmap_reg=col.get("registered", 0), colmap_focal_err_pct=col.get("focal_err_pct"),
