@@ -399,6 +399,15 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     var = score_fits(fits, config.outlier_sigmas)
     eligible = _eligible(fits, var, config)
     best = min(eligible, key=lambda f: f.score)
+    if best.name == "translating":  # the screening adjustment, completed
+        tic = time.perf_counter()
+        refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
+                                   max_iterations=config.final_iterations)
+        timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+        fits = [refined if f is best else f for f in fits]
+        best = refined
+        var = score_fits(fits, config.outlier_sigmas)
+        eligible = [f for f in _eligible(fits, var, config) if f is not best] + [best]
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
@@ -417,14 +426,6 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         return _static_result(obs, width, height, config, _track_motion_px(obs), timings, models=models,
                               why=why, warning=warning)
     tic = time.perf_counter()
-    if best.name == "translating":  # the screening adjustment, completed
-        refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
-                                   max_iterations=config.final_iterations)
-        fits = [refined if f is best else f for f in fits]
-        best = refined
-        score_fits(fits, config.outlier_sigmas)
-        _eligible(fits, var, config)
-        models = [f.summary() for f in fits]
     rec, inlier, err = best.rec, best.inlier, best.err
     if best.name == "rotation":
         valid = np.zeros(h, bool)
