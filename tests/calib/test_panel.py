@@ -46,7 +46,7 @@ def test_panel_scene_from_tracks(scene: PanelScene):
     c = scene.config
     n = c.resolved_num_frames()
     span = (n, n) if c.preset == "rig" else (8, 30)
-    per_frame = 100 if n <= 60 else 60  # about the same number of observations for the slow orbit
+    per_frame = 100 if n < 60 else 60  # about the same number of observations for the slow orbit
     st = scene_tracks(c, per_frame=per_frame, noise_px=0.05, outlier_fraction=0.01, span=span, seed=c.seed)
     obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
     result = solve(obs, st.width, st.height, SolverConfig())
