@@ -39,7 +39,8 @@ class SolverConfig:
     """Default-mode calibration settings."""
 
     focal_factors: tuple[float, ...] = (0.6, 1.2, 2.4)
-    """Focal hypotheses (x image width) tried besides the homography estimate; the lowest final cost wins."""
+    """Focal hypotheses (x image width) of the incremental translating starts, after the homography and
+    rotation-model estimates."""
     max_incremental_starts: int = 3
     """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
