@@ -57,6 +57,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs=2, default=[300, 308], help="first and last+1 seed")
     parser.add_argument("--max-width", type=int, default=960)
     parser.add_argument("--max-frames", type=int, default=120)
+    parser.add_argument("--only", nargs="+", default=None, help="run only the scenes whose name contains one of these")
     parser.add_argument("--no-colmap", action="store_true")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_bench_panel"))
     parser.add_argument("--no-write", action="store_true")
@@ -64,6 +65,8 @@ def main() -> None:
     args.workdir.mkdir(parents=True, exist_ok=True)
     rows = []
     for scene in panel(range(*args.seeds), args.max_width, args.max_frames):
+        if args.only and not any(key in scene.name for key in args.only):
+            continue
         c = scene.config
         folder = args.workdir / scene.name
         if not (folder / "gt_transforms.json").exists():

@@ -125,11 +125,11 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 
 def _luminance(texture: Texture, p: np.ndarray) -> np.ndarray:
     """Luminance ``[M]`` in about [0.1, 0.95] of the non-wave styles at points ``[M, 3]`` (metres)."""
-    octaves = [_value_noise(p, c, r, o) * (c / texture.cell_sizes[0]) ** 0.5
-               for c, r, o in zip(texture.cell_sizes, texture.cell_rotations, texture.cell_offsets)]
-    noise = np.sum(octaves, axis=0) / np.sqrt(len(octaves))
+    octaves = [_value_noise(p, c, r, o) for c, r, o in zip(texture.cell_sizes, texture.cell_rotations,
+                                                             texture.cell_offsets)]
+    noise = np.sum(octaves, axis=0) / np.sqrt(len(octaves))  # every octave equally strong: detail at all scales
     if texture.style == "patches":
-        return 0.5 + 0.4 * np.tanh(2.0 * noise)
+        return 0.5 + 0.42 * np.tanh(3.0 * noise)
     length, height = float(texture.brick_size[0]), float(texture.brick_size[1])
     # rows along y; along a row, x + z (the horizontal position on walls facing z or x; planks on the floor)
     row = np.floor(p[:, 1].astype(np.float64) / height)
