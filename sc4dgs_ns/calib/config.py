@@ -57,6 +57,11 @@ class SolverConfig:
     could be explaining it."""
     close_score_fraction: float = 0.02
     """Warn when the two best models' scores differ by less than this fraction of the best score."""
+    min_inlier_share: float = 0.5
+    """Warn when the chosen model keeps fewer than this fraction of the observations."""
+    static_rms_fraction: float = 0.002
+    """Skip the translating fits when the static model beats the rotation-only one and its RMS residual is below
+    this fraction of the image diagonal."""
     static_focal_factor: float = 1.0
     """Focal (x image width) reported for a static camera, where the focal is unobservable."""
     rotation_translation_prior: float = 100.0

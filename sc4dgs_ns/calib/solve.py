@@ -384,10 +384,12 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         if "rotation" in wanted:
             fits.append(rotation)
     if config.motion == "auto":
-        # prune: when the static model beats the rotation model, the camera's rotations explain no motion beyond
-        # the noise (in noise units: scale-free), so no translation is visible either
+        # prune: when the static model beats the rotation model and its residual is tiny against the image (both
+        # scale-free), the camera's rotations explain no motion beyond the noise, so no translation is visible
+        # either (the size test keeps a failed rotation fit, which inflates the noise estimate, from pruning)
         score_fits(fits, config.outlier_sigmas)
-        if fits[0].score <= rotation.score:
+        static_rms = fits[0].summary()["rms_inlier_px"]
+        if fits[0].score <= rotation.score and static_rms < config.static_rms_fraction * np.hypot(width, height):
             wanted = ("static", "rotation")
     if "translating" in wanted:
         focals = [f for f in (f_h, rotation.focal_px) if f is not None and 0.05 * width < f < 50 * width]
@@ -419,6 +421,11 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         warning = (f"{ranked[0].name} and {ranked[1].name} score within {config.close_score_fraction:.0%} "
                    f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous; check the result "
                    f"or force a model with --config.solver.motion")
+    share = float(best.inlier.mean())
+    if share < config.min_inlier_share:
+        warning = "; ".join(w for w in (warning, (
+            f"only {share:.0%} of the track observations fit the chosen {best.name} model: the tracks are "
+            "unreliable (too short, or mismatched across large motions); check tracks.png")) if w)
     models = [f.summary() for f in fits]
     hypotheses = [{"model": f.name, "focal_init": f.focal_init, "focal_final": f.focal_px, "cost": f.cost}
                   for f in fits if f.name != "static"]
