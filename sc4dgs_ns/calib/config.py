@@ -71,6 +71,10 @@ class SolverConfig:
     """Longer videos are first calibrated on this many evenly spaced keyframes (0: all frames at once)."""
     long_final_iterations: int = 15
     """Iterations of each all-frames adjustment after the keyframes (one outlier-rejection round)."""
+    long_linear_solver: Literal["pcg", "direct"] = "pcg"
+    """Linear solver of that all-frames adjustment: pcg (conjugate gradients on the implicit reduced camera system,
+    time linear in the observations) or direct (LU of the explicit system, whose fill grows with the square of the
+    track length in frames)."""
     incremental: IncrementalOptions = field(default_factory=IncrementalOptions)
     """Incremental registration settings."""
 

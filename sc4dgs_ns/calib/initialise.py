@@ -157,7 +157,7 @@ def triangulate(rays: np.ndarray, R: np.ndarray, t: np.ndarray, valid: np.ndarra
     rows_x = rays[..., 0:1] * Pm[..., 2, :] - Pm[..., 0, :]
     rows_y = rays[..., 1:2] * Pm[..., 2, :] - Pm[..., 1, :]
     A = np.concatenate([rows_x, rows_y], 1) * np.concatenate([valid, valid], 1)[..., None]  # [P, 2V, 4]
-    _, _, Vt = np.linalg.svd(A)
+    _, _, Vt = np.linalg.svd(A, full_matrices=False)
     X = Vt[:, -1]
     return X[:, :3] / np.where(np.abs(X[:, 3:]) < 1e-12, 1e-12, X[:, 3:])
 

@@ -81,14 +81,14 @@ def _retriangulate(rec: Reconstruction, obs: Observations, valid: np.ndarray) ->
 
 def _final_adjust(rec: Reconstruction, obs: Observations, valid: np.ndarray, config: SolverConfig,
                   translation_prior: float = 0.0, refine_translation: bool = True, rounds: int = 3,
-                  max_iterations: int | None = None):
+                  max_iterations: int | None = None, linear_solver: str = "direct"):
     """Robust global bundle adjustment on the valid points, alternating with outlier rejection: observations above
     max(outlier_px, 3 x median error) and whole tracks whose mean error exceeds 3 x the median track error (points
     sliding along edges) are dropped; the loss scale adapts to the median error."""
     def options(scale: float) -> BundleOptions:
         return BundleOptions(refine_focal=True, refine_k1=config.refine_k1, refine_translation=refine_translation,
                              translation_prior=translation_prior, loss=config.loss, loss_scale_px=scale,
-                             max_iterations=max_iterations or config.final_iterations)
+                             max_iterations=max_iterations or config.final_iterations, linear_solver=linear_solver)
 
     inlier = valid[obs.point]
     scale = config.loss_scale_px
@@ -110,15 +110,15 @@ def _final_adjust(rec: Reconstruction, obs: Observations, valid: np.ndarray, con
 
 
 def _rotation_adjust(rec: Reconstruction, obs: Observations, valid: np.ndarray, config: SolverConfig,
-                     rounds: int = 3, max_iterations: int | None = None):
+                     rounds: int = 3, max_iterations: int | None = None, linear_solver: str = "direct"):
     """Rotation-only robust adjustment, then one with translations free but pulled towards 0 (the residual
     parallax of a hand-held rotation)."""
     rec, inlier, err, _ = _final_adjust(rec, obs, valid, config, refine_translation=False, rounds=rounds,
-                                        max_iterations=max_iterations)
+                                        max_iterations=max_iterations, linear_solver=linear_solver)
     rec, report = bundle_adjust(rec, obs.subset(inlier), BundleOptions(
         refine_k1=config.refine_k1, translation_prior=config.rotation_translation_prior, loss=config.loss,
         loss_scale_px=max(config.min_loss_scale_px, 1.5 * float(np.median(err[inlier]))),
-        max_iterations=max_iterations or config.final_iterations))
+        max_iterations=max_iterations or config.final_iterations, linear_solver=linear_solver))
     uv, _ = project(rec, obs)
     return rec, inlier, np.linalg.norm(uv - obs.uv, axis=1), report.cost
 
@@ -170,11 +170,13 @@ def _solve_keyframes(obs: Observations, width: int, height: int, config: SolverC
             register_frame(rec, table, int(i), known | (np.arange(n) < i), valid, config.incremental)
         valid = _retriangulate(rec, obs, valid)
         rec, inlier, err, cost = _final_adjust(rec, obs, valid, config, rounds=1,
-                                               max_iterations=config.long_final_iterations)
+                                               max_iterations=config.long_final_iterations,
+                                               linear_solver=config.long_linear_solver)
     else:
         valid[np.unique(obs.point)] = True
         rec, inlier, err, cost = _rotation_adjust(rec, obs, valid, config, rounds=1,
-                                                  max_iterations=config.long_final_iterations)
+                                                  max_iterations=config.long_final_iterations,
+                                                  linear_solver=config.long_linear_solver)
     timings["register_and_adjust"] = time.perf_counter() - tic
     valid &= np.bincount(obs.point[inlier], minlength=obs.num_points) >= 2
     rec = _normalise_gauge(rec, valid)
