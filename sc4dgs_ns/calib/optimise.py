@@ -67,8 +67,8 @@ class BundleOptions:
     rel_tol: float = 1e-6
     fixed_frames: tuple[int, ...] = field(default_factory=tuple)
     linear_solver: str = "direct"  # "direct" (dense/sparse LU of the reduced camera system) or "pcg"
-    pcg_rtol: float = 1e-4  # pcg: relative residual at which conjugate gradients stop
-    pcg_max_iterations: int = 500  # pcg: most conjugate-gradient iterations per linear solve
+    pcg_rtol: float = 1e-2  # pcg: relative residual at which conjugate gradients stop (an inexact LM step)
+    pcg_max_iterations: int = 50  # pcg: most conjugate-gradient iterations per linear solve (bounds its time)
 
 
 @dataclass
