@@ -59,6 +59,18 @@ class SpeConfig:
     """CoTracker window length in frames; default the model's fixed time length, else the whole video at once."""
     onnx_overlap: int = 4
     """Frames shared by consecutive CoTracker windows (the chained points are re-queried inside the overlap)."""
+    reidentify: bool = True
+    """Before new 3D ids are issued on a frame, look again for the points lost in the last reid_max_gap frames
+    (homography prediction, Lucas-Kanade, a fit of the first sighting's patch that must match as well as
+    lk_min_ncc, epipolar checks; sc4dgs_ns/spe/reidentify.py), so that a point that reappears keeps its id and its
+    track gets longer."""
+    reid_max_gap: int = 30
+    """Re-identification looks for points lost at most this many frames ago."""
+    reid_epipolar_px: float = 1.0
+    """A re-identified point lies within this distance of its epipolar line(s) (pixels)."""
+    reid_min_shared: int = 20
+    """Re-identification needs this many points tracked through both frames (for the homography and the
+    fundamental matrix)."""
     seed: int = 0
     """Random seed for picking new points."""
 
@@ -80,6 +92,9 @@ class SpeConfig:
             (0 <= self.lk_min_corner_ratio <= 1, "lk_min_corner_ratio", "must be in [0, 1]"),
             (-1 <= self.lk_min_ncc <= 1, "lk_min_ncc", "must be in [-1, 1]"),
             (self.onnx_overlap >= 1, "onnx_overlap", "must be >= 1"),
+            (self.reid_max_gap >= 1, "reid_max_gap", "must be >= 1"),
+            (self.reid_epipolar_px > 0, "reid_epipolar_px", "must be > 0"),
+            (self.reid_min_shared >= 8, "reid_min_shared", "must be >= 8 (a fundamental matrix needs 8 points)"),
             (self.tracker != "cotracker-onnx" or self.onnx_model is not None, "onnx_model",
              "needed with tracker=cotracker-onnx; give the exported CoTracker .onnx file"),
         ]

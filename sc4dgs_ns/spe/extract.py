@@ -1,7 +1,8 @@
 """Structural points extraction (the paper's Algorithm 1) -> :class:`StructuralPoints` / ``tracks.npz``.
 
-Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive gets
-new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
+Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
+looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
+again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
 mask) are drawn at random (seeded), spaced by ``min_distance_px``, kept only if they survive into the next frame,
 and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 from rich.console import Console
 from rich.progress import track as progress_track
@@ -25,6 +27,7 @@ from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
 from sc4dgs_ns.spe.candidates import dilate_mask, structural_candidates
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
+from sc4dgs_ns.spe.reidentify import ReidOptions, Sightings, first_patches, grey_and_gradients, reidentify
 from sc4dgs_ns.spe.trackers import Tracker, make_tracker
 
 logger = logging.getLogger(__name__)
@@ -149,11 +152,33 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     frame_ids: list[list[np.ndarray]] = [[] for _ in range(num_frames)]  # per frame: id arrays of each batch
     frame_xy: list[list[np.ndarray]] = [[] for _ in range(num_frames)]  # per frame: [k, 2] arrays of each batch
     count = np.zeros(num_frames, dtype=np.int64)  # [N] points with credit per frame
+    history = _Sightings(config.lk_window_px)
+    greys = _GreyFrames(frames, config.reid_max_gap)
     num_points = 0
     no_candidates = []
+
+    def add_tracks(i: int, ids: np.ndarray, tracks: np.ndarray, span: np.ndarray) -> None:
+        """Credit points ``ids`` [k] from frame i for ``span`` [k] frames along ``tracks`` [L, k, 2]."""
+        for t in range(int(span.max())):
+            alive = span > t
+            frame_ids[i + t].append(ids[alive])
+            frame_xy[i + t].append(tracks[t, alive].astype(np.float32))
+            count[i + t] += int(alive.sum())
+        history.record(i, ids, tracks, span, greys[i] if config.reidentify else None)
+
     for i in progress_track(range(num_frames), description="Structural points", disable=not progress):
         if count[i] >= num or i == num_frames - 1:  # a point seeded on the last frame could be seen only once
             continue
+        if config.reidentify and i > 0:
+            ids, xy = _reidentify_lost(greys, i, frame_ids, frame_xy, history, config)
+            ids, xy = ids[: min(num, tau - int(count[i]))], xy[: min(num, tau - int(count[i]))]
+            if len(ids):
+                tracks, visible = tracker.track(frames.rgb[i:], _queries(xy))
+                span = credit_span(tracks, visible, None if moving is None else moving[i:], width, height)
+                if (span > 0).any():
+                    add_tracks(i, ids[span > 0], tracks[:, span > 0], span[span > 0])
+            if count[i] >= num:
+                continue
         need = min(num, tau - int(count[i]))
         candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i], config.canny_low,
                                            config.canny_high, config.maxfilter_window, config.border_px)
@@ -175,11 +200,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
         span = credit_span(tracks, visible, None if moving is None else moving[i:], width, height)  # [k]
         ids = num_points + np.arange(len(seeds), dtype=np.int32)
         num_points += len(seeds)
-        for t in range(int(span.max())):
-            alive = span > t
-            frame_ids[i + t].append(ids[alive])
-            frame_xy[i + t].append(tracks[t, alive].astype(np.float32))
-            count[i + t] += int(alive.sum())
+        add_tracks(i, ids, tracks, span)
     if no_candidates:
         shown = ", ".join(no_candidates[:10]) + (", ..." if len(no_candidates) > 10 else "")
         logger.warning("%d frame(s) have no structural candidates (texture-less or fully masked) and get no new "
@@ -192,6 +213,89 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     return StructuralPoints(points_2d=points[0], point_ids=points[1], num_points=points[2],
                             image_size=(width, height), frame_names=list(frames.names),
                             times=frames.times.astype(np.float32), config_json=config.to_json())
+
+
+class _Sightings:
+    """First sighting (frame, pixel, patch) and last sighting (frame, pixel) of every 3D id issued so far."""
+
+    def __init__(self, window_px: int) -> None:
+        self.window_px = window_px
+        self.first_frame, self.last_frame = np.zeros(0, np.int64), np.zeros(0, np.int64)  # [H]
+        self.first_xy, self.last_xy = np.zeros((0, 2)), np.zeros((0, 2))  # [H, 2]
+        self.first_patch = np.zeros((0, window_px ** 2), np.float32)  # [H, S]
+
+    def record(self, i: int, ids: np.ndarray, tracks: np.ndarray, span: np.ndarray,
+               grey: Optional[np.ndarray]) -> None:
+        """Points ``ids`` [k] credited from frame i (``grey`` [H, W] uint8, None: no patches) for ``span`` [k] >= 1
+        frames along ``tracks`` [L, k, 2]."""
+        grow = int(ids.max()) + 1 - len(self.last_frame)
+        if grow > 0:
+            self.first_frame = np.concatenate([self.first_frame, np.full(grow, -1)])
+            self.last_frame = np.concatenate([self.last_frame, np.full(grow, -1)])
+            self.first_xy = np.concatenate([self.first_xy, np.zeros((grow, 2))])
+            self.last_xy = np.concatenate([self.last_xy, np.zeros((grow, 2))])
+            self.first_patch = np.concatenate([self.first_patch, np.zeros((grow, self.window_px ** 2), np.float32)])
+        new = self.first_frame[ids] < 0
+        self.first_frame[ids[new]], self.first_xy[ids[new]] = i, tracks[0, new]
+        if grey is not None and new.any():
+            self.first_patch[ids[new]] = first_patches(grey, tracks[0, new].astype(np.float64), self.window_px)
+        self.last_frame[ids] = i + span - 1
+        self.last_xy[ids] = tracks[span - 1, np.arange(len(ids))]
+
+
+class _GreyFrames:
+    """Grey uint8 frames [H, W] on demand, keeping only the last ``keep`` + 2 frames asked for."""
+
+    def __init__(self, frames: Frames, keep: int) -> None:
+        self.frames, self.keep, self.cache = frames, keep, {}
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if i not in self.cache:
+            self.cache[i] = cv2.cvtColor(self.frames.rgb[i], cv2.COLOR_RGB2GRAY)
+            for old in [k for k in self.cache if k < i - self.keep - 1]:
+                del self.cache[old]
+        return self.cache[i]
+
+
+def _reidentify_lost(greys: _GreyFrames, i: int, frame_ids: list[list[np.ndarray]], frame_xy: list[list[np.ndarray]],
+                     history: _Sightings, config: SpeConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Ids [k] and pixels [k, 2] on frame i of the points lost in the last ``reid_max_gap`` frames that are found
+    again there (:func:`sc4dgs_ns.spe.reidentify.reidentify`), kept ``min_distance_px`` from the points on frame i
+    and from each other."""
+    lost = np.flatnonzero((history.last_frame < i) & (history.last_frame >= i - config.reid_max_gap))
+    if lost.size == 0 or not frame_ids[i]:
+        return np.zeros(0, np.int32), np.zeros((0, 2))
+    options = ReidOptions(min_shared=config.reid_min_shared, epipolar_px=config.reid_epipolar_px,
+                          min_ncc=config.lk_min_ncc, window_px=config.lk_window_px,
+                          pyramid_levels=config.lk_pyramid_levels, fb_threshold_px=config.fb_threshold_px)
+    ids_now, xy_now = np.concatenate(frame_ids[i]), np.concatenate(frame_xy[i]).astype(np.float64)
+    grey_now = greys[i]
+    grads_now = grey_and_gradients(grey_now)
+
+    def sightings(j: int, xy: np.ndarray) -> Sightings:
+        ids_then = np.concatenate(frame_ids[j]) if frame_ids[j] else np.zeros(0, np.int32)
+        xy_then = np.concatenate(frame_xy[j]) if frame_xy[j] else np.zeros((0, 2), np.float32)
+        _, a, b = np.intersect1d(ids_then, ids_now, assume_unique=True, return_indices=True)
+        return Sightings(greys[j], xy, xy_then[a].astype(np.float64), xy_now[b])
+
+    found_ids, found_xy = [], []
+    for j in np.unique(history.last_frame[lost]):
+        group = lost[history.last_frame[lost] == j]
+        starts = history.first_frame[group]
+        first = [(sightings(int(f), history.first_xy[group[starts == f]]), np.flatnonzero(starts == f))
+                 for f in np.unique(starts) if f != j]
+        xy, ok = reidentify(sightings(int(j), history.last_xy[group]), history.first_patch[group], grey_now,
+                            options, first, grads_now)
+        found_ids.append(group[ok])
+        found_xy.append(xy[ok])
+    ids, xy = np.concatenate(found_ids).astype(np.int32), np.concatenate(found_xy)
+    keep = []
+    taken = [p for p in xy_now]
+    for k in range(len(ids)):
+        if all((xy[k] - q) @ (xy[k] - q) >= config.min_distance_px ** 2 for q in taken):
+            keep.append(k)
+            taken.append(xy[k])
+    return ids[keep], xy[keep]
 
 
 def _queries(xy: np.ndarray) -> np.ndarray:
