@@ -149,7 +149,6 @@ def bundle_adjust(rec: Reconstruction, obs: Observations, options: BundleOptions
     free_cam[list(options.fixed_frames)] = False
     cam_col = -np.ones(n, np.int64)
     cam_col[free_cam] = np.arange(free_cam.sum()) * cam_dim
-    nc = int(free_cam.sum()) * cam_dim + len(intr)
     cost, _ = total_cost(rec, obs, options)
     initial_cost, lam, it, linear_iterations = cost, 1e-3, 0, 0
     for it in range(1, options.max_iterations + 1):
