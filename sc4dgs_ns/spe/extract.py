@@ -27,7 +27,8 @@ from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
 from sc4dgs_ns.spe.candidates import dilate_mask, structural_candidates
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
-from sc4dgs_ns.spe.reidentify import ReidOptions, Sightings, first_patches, grey_and_gradients, reidentify
+from sc4dgs_ns.spe.reidentify import (ReidOptions, Sightings, first_patches, grey_and_gradients,
+                                      on_epipolar_lines, reidentify)
 from sc4dgs_ns.spe.trackers import Tracker, make_tracker
 
 logger = logging.getLogger(__name__)
@@ -281,11 +282,12 @@ def _reidentify_lost(greys: _GreyFrames, i: int, frame_ids: list[list[np.ndarray
     found_ids, found_xy = [], []
     for j in np.unique(history.last_frame[lost]):
         group = lost[history.last_frame[lost] == j]
-        starts = history.first_frame[group]
-        first = [(sightings(int(f), history.first_xy[group[starts == f]]), np.flatnonzero(starts == f))
-                 for f in np.unique(starts) if f != j]
         xy, ok = reidentify(sightings(int(j), history.last_xy[group]), history.first_patch[group], grey_now,
-                            options, first, grads_now)
+                            options, grads_now)
+        starts = history.first_frame[group]
+        for f in np.unique(starts[ok & (starts != j)]):  # on the epipolar line of the first sighting too
+            sel = ok & (starts == f)
+            ok[sel] = on_epipolar_lines(sightings(int(f), history.first_xy[group[sel]]), xy[sel], options)
         found_ids.append(group[ok])
         found_xy.append(xy[ok])
     ids, xy = np.concatenate(found_ids).astype(np.int32), np.concatenate(found_xy)

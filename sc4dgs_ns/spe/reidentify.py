@@ -87,24 +87,30 @@ def first_patches(grey: np.ndarray, xy: np.ndarray, window_px: int) -> np.ndarra
     return sample_patches(grey_and_gradients(grey), to_opencv_pixels(xy), affine, offsets)[..., 0]
 
 
+def on_epipolar_lines(sight: Sightings, xy_now: np.ndarray, options: ReidOptions) -> np.ndarray:
+    """[P] bool: points ``xy_now`` [P, 2] on the current frame lie on the epipolar lines of their sightings
+    ``sight.xy`` [P, 2] on an earlier frame (True for all when too few points are shared with it to tell)."""
+    if len(sight.shared_then) < options.min_shared:
+        return np.ones(len(xy_now), bool)
+    F = _fundamental(sight.shared_then, sight.shared_now, options.epipolar_px)
+    if F is None:
+        return np.ones(len(xy_now), bool)
+    return epipolar_distance_px(F, sight.xy, xy_now) <= options.epipolar_px
+
+
 def reidentify(last: Sightings, templates: np.ndarray, grey_now: np.ndarray, options: ReidOptions,
-               first: list[tuple[Sightings, np.ndarray]] = (),
                grads_now: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Positions [L, 2] on the current frame ``grey_now`` of the points lost after ``last`` and whether each was
-    found [L] bool (the steps in the module docstring); ``templates`` [L, S] are their :func:`first_patches`,
-    ``grads_now`` the :func:`grey_and_gradients` of the current frame (computed when None).
-
-    ``first`` holds, for some of those points, their first sighting on another frame and the indices [L'] into the
-    L points it covers: found points must lie on its epipolar line too.
-    """
+    found [L] bool (steps 1-4 of the module docstring, without the first-sighting check: :func:`on_epipolar_lines`);
+    ``templates`` [L, S] are their :func:`first_patches`, ``grads_now`` the :func:`grey_and_gradients` of the
+    current frame (computed when None)."""
     lost = len(last.xy)
     found = np.zeros(lost, bool)
     xy_now = np.zeros((lost, 2))
     if lost == 0 or len(last.shared_then) < options.min_shared:
         return xy_now, found
     H, _ = cv2.findHomography(to_opencv_pixels(last.shared_then), to_opencv_pixels(last.shared_now), cv2.RANSAC, 2.0)
-    F = _fundamental(last.shared_then, last.shared_now, options.epipolar_px)
-    if H is None or F is None:
+    if H is None:
         return xy_now, found
 
     def transfer(xy: np.ndarray) -> np.ndarray:
@@ -141,14 +147,8 @@ def reidentify(last: Sightings, templates: np.ndarray, grey_now: np.ndarray, opt
     moved = from_opencv_pixels(fitted_cv)
     ok &= (moved[:, 0] >= margin) & (moved[:, 0] < width - margin) & (moved[:, 1] >= margin)
     ok &= moved[:, 1] < height - margin
-    ok &= epipolar_distance_px(F, last.xy[idx], moved) <= options.epipolar_px
+    if ok.any():
+        F = _fundamental(last.shared_then, last.shared_now, options.epipolar_px)
+        ok &= F is not None and epipolar_distance_px(F, last.xy[idx], moved) <= options.epipolar_px
     found[idx], xy_now[idx] = ok, moved
-    for sight, which in first:
-        if len(sight.shared_then) < options.min_shared:
-            continue
-        F_first = _fundamental(sight.shared_then, sight.shared_now, options.epipolar_px)
-        sel = found[which]
-        if F_first is None or not sel.any():
-            continue
-        found[which[sel]] = epipolar_distance_px(F_first, sight.xy[sel], xy_now[which[sel]]) <= options.epipolar_px
     return xy_now, found
