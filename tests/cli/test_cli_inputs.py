@@ -102,7 +102,8 @@ def test_bad_settings_refused_before_spe(scene, args, option):
 def test_every_setting_group_validates():
     CalibrationConfig().validate()
     bad = [CalibrationConfig(mode="fast"), CalibrationConfig(solver=SolverConfig(focal_factors=(0.6, -1.0))),
-           CalibrationConfig(solver=SolverConfig(rotation_inlier_ratio=float("nan"))),
+           CalibrationConfig(solver=SolverConfig(min_inlier_share=float("nan"))),
+           CalibrationConfig(solver=SolverConfig(motion="sideways")),
            CalibrationConfig(solver=SolverConfig(min_loss_scale_px=2.0, loss_scale_px=1.0)),
            CalibrationConfig(paper=PaperConfig(iterations=0)), CalibrationConfig(paper=PaperConfig(lr_focal=-1.0)),
            CalibrationConfig(min_points_per_frame=0)]
