@@ -8,6 +8,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -52,8 +53,10 @@ def _run(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
 
 def _probe(code: str, env: dict | None = None) -> dict:
     env = {**(env or ENV), "PATH": NO_FFMPEG_PATH}
+    # run outside the checkout: `python -c` puts the working directory first on sys.path, and the checkout's
+    # sc4dgs_ns.egg-info (pip's editable build) would shadow the test's own metadata
     result = subprocess.run([sys.executable, "-c", PROBE % code], capture_output=True, text=True, env=env,
-                            timeout=300)
+                            timeout=300, cwd=tempfile.gettempdir())
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads(next(line for line in result.stdout.splitlines() if line.startswith("PROBE"))[5:])
 
