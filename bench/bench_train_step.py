@@ -99,7 +99,7 @@ def _optimizers(model, steps: int):
 
     from sc4dgs_ns.ns.method import sc4dgs_trainer_config
 
-    config = sc4dgs_trainer_config("bench", steps, model.config).optimizers
+    config = sc4dgs_trainer_config("bench", steps).optimizers
     groups = model.get_param_groups()
     return Optimizers({name: config[name] for name in groups}, groups)
 

@@ -15,7 +15,7 @@ diag() {  # name, method, steps, extra args
     --steps $3 --log-every 200 --output /tmp/diag-$1.json --run-dir /tmp/runs-$1 --device cuda "${@:4}" \
     > "$OUT/diag-$1.log" 2>&1
 }
-for n in default noguard static smoke bf16; do cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
+for n in default noguard static smoke bf16; do rm -rf /tmp/davis-$n /tmp/runs-$n; cp -r $D /tmp/davis-$n; done  # with its calibration cache (sc4dgs/)
 diag default sc4dgs 4000 &
 diag noguard sc4dgs 4000 --model-overrides guard_nonfinite_gradients False &
 diag static sc4dgs 4000 --model-overrides use_deformation False &

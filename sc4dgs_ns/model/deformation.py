@@ -81,6 +81,7 @@ class DeformationField(nn.Module):
     def __init__(self, config: DeformationConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or DeformationConfig()
+        self._compiled_mlp = None  # torch.compile of _mlp, made on the first CUDA call when config.compile
         if config.depth < 1 or config.width < 1:
             raise InputError(f"DeformationConfig: depth={config.depth}, width={config.width}; both must be >= 1")
         if any(s < 0 or s >= config.depth - 1 for s in config.skips):
@@ -88,6 +89,9 @@ class DeformationField(nn.Module):
                              f"(= [0, {config.depth - 2}])")
         if config.position_freqs < 0 or config.time_freqs < 0 or config.chunk_size < 0:
             raise InputError("DeformationConfig: position_freqs, time_freqs and chunk_size must be >= 0")
+        if not config.max_log_scale_offset >= 0:
+            raise InputError(f"DeformationConfig.max_log_scale_offset={config.max_log_scale_offset}: must be >= 0 "
+                             "(0 leaves the log-scale offsets unbounded)")
         self.input_dim = encoding_dim(3, config.position_freqs) + encoding_dim(1, config.time_freqs)
         layers = [nn.Linear(self.input_dim, config.width)]
         for i in range(config.depth - 1):
@@ -142,7 +146,7 @@ class DeformationField(nn.Module):
         precision = torch.autocast("cuda", dtype=torch.bfloat16) if use_bf16 else nullcontext()
         mlp = self._mlp
         if self.config.compile and means.is_cuda:
-            if getattr(self, "_compiled_mlp", None) is None:
+            if self._compiled_mlp is None:
                 self._compiled_mlp = torch.compile(self._mlp, dynamic=True)
             mlp = self._compiled_mlp
         with precision:

@@ -39,7 +39,8 @@ class Sc4dgsModelConfig(SplatfactoModelConfig):
     rasterizer_backend: Literal["auto", "gsplat", "torch"] = "auto"
     """Rasterizer: gsplat's CUDA kernels, the pure-torch reference (CPU), or auto (gsplat on CUDA tensors)."""
     deformation_l2_weight: float = 0.01
-    """Weight of the mean squared deformation offsets (position, rotation, log scale) in the loss: the smallest
+    """Weight of the deformation offsets in the loss: the squared norms of the position (scene units), quaternion and
+    log-scale offsets of each Gaussian, summed, averaged over the Gaussians. It asks for the smallest
     deformation that explains the frames. Without it, offsets that leave the images unchanged (a Gaussian sliding
     along its camera ray, which a rotating camera cannot see) drift without bound and the run diverges."""
     guard_nonfinite_gradients: bool = True
@@ -87,6 +88,7 @@ class Sc4dgsModel(SplatfactoModel):
             self.gauss_params["features_dc"] = Parameter(dc.to(self.means.device))
 
         self.deformation = DeformationField(self.config.deformation)
+        self._last_offsets = None  # the deformation offsets of the last training forward
         # The training step, saved with the checkpoint so that a reloaded model renders as it did when saved
         # (splatfacto assumes a fully trained model, step 30000, on load).
         self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long, device=self.means.device))
@@ -110,14 +112,19 @@ class Sc4dgsModel(SplatfactoModel):
         return self.config.use_deformation and self.step >= self.config.deformation_warmup_steps
 
     def _deformed(self, time: float) -> Dict[str, torch.Tensor]:
+        self._last_offsets = None
         params = {name: self.gauss_params[name] for name in GAUSSIAN_KEYS}
         if not self.deformation_active():
             return params
         means = params["means"]  # [N, 3]
         times = means.new_full((means.shape[0], 1), float(time))  # [N, 1]
         # As Deformable-3DGS, the MLP reads the canonical positions without moving them through its input.
-        offsets = self.deformation(means.detach(), times)
-        self._last_offsets = offsets if self.training else None
+        mlp_input = means.detach()
+        if self.config.guard_nonfinite_gradients:  # a non-finite Gaussian must not reach the shared weights either
+            mlp_input = torch.nan_to_num(mlp_input, nan=0.0, posinf=0.0, neginf=0.0)
+        offsets = self.deformation(mlp_input, times)
+        if self.training and torch.is_grad_enabled():
+            self._last_offsets = offsets  # for the deformation_l2 loss of this step
         if self.config.guard_nonfinite_gradients and torch.is_grad_enabled():
             for offset in offsets:
                 if offset.requires_grad:

@@ -230,3 +230,16 @@ def test_loss_holds_the_deformation_l2_in_training_only():
     with torch.no_grad():
         outputs = model.get_outputs(_camera(0.5))
     assert "deformation_l2" not in model.get_loss_dict(outputs, {"image": torch.full((HEIGHT, WIDTH, 3), 0.5)})
+
+
+def test_a_nonfinite_gaussian_cannot_poison_the_shared_mlp():
+    model = _model(deformation_warmup_steps=0)
+    _perturb_mlp(model)
+    with torch.no_grad():
+        model.gauss_params["means"][5] = torch.nan
+    model.train()
+    gaussians = model._deformed(0.5)
+    finite = torch.isfinite(gaussians["means"]).all(-1)
+    (gaussians["means"][finite].sum() + gaussians["scales"][finite].sum()).backward()
+    grads = torch.cat([p.grad.reshape(-1) for p in model.deformation.parameters() if p.grad is not None])
+    assert torch.isfinite(grads).all() and grads.abs().sum() > 0
