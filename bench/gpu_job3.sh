@@ -29,8 +29,12 @@ for kind in fixed bullet-time; do
     --output-path $W/renders/$kind --output-format images >> $W/render.log 2>&1
   echo "render $kind rc $?" | tee -a "$LOG"
 done
+t2=$(date +%s)
+timeout 60 sc4dgs-export --load-config $cfg --output-path $W/t05.ply --time 0.5 > $W/export.log 2>&1
+echo "sc4dgs-export rc $? in $(( $(date +%s) - t2 )) s: $(ls -la $W/t05.ply 2>&1)" | tee -a "$LOG"
+cp $W/davis/sc4dgs/tracks.npz $OUT/ 2>/dev/null
 cp $W/davis/sc4dgs/calibration.json $W/davis/sc4dgs/tracks.png $W/davis/sc4dgs/trajectory.png $W/ 2>/dev/null
-tar czf "$OUT/davis.tgz" -C $W renders davis-eval.json davis-eval.log render.log calibration.json tracks.png \
+tar czf "$OUT/davis.tgz" -C $W renders davis-eval.json davis-eval.log render.log export.log calibration.json tracks.png \
   trajectory.png 2>/dev/null
 if [ "${RUN_TESTS:-0}" = 1 ]; then
   timeout ${TESTS_LIMIT_S:-290} bash bench/gpu_tests.sh > "$OUT/cuda_tests.log" 2>&1

@@ -89,6 +89,9 @@ class SolverConfig:
     """Warn when the two best models' scores differ by less than this fraction of the best score."""
     min_inlier_share: float = 0.5
     """Warn when the chosen model keeps fewer than this fraction of the observations."""
+    min_frame_inliers: int = 6
+    """A model registers a frame when at least this many of the frame's observations are its inliers; in auto mode
+    a model that registers fewer frames than another cannot be chosen."""
     static_rms_fraction: float = 0.002
     """Skip the translating fits when the static model beats the rotation-only one and its RMS residual is below
     this fraction of the image diagonal."""
@@ -140,6 +143,7 @@ class SolverConfig:
              "must be >= 0"),
             (_finite(self.min_inlier_share) and 0 <= self.min_inlier_share <= 1, "min_inlier_share",
              "must be in [0, 1]"),
+            (self.min_frame_inliers >= 1, "min_frame_inliers", "must be >= 1"),
             (_finite(self.static_rms_fraction) and self.static_rms_fraction >= 0, "static_rms_fraction",
              "must be >= 0"),
             (_finite(self.static_focal_factor) and self.static_focal_factor > 0, "static_focal_factor",

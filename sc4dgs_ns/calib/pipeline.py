@@ -133,11 +133,12 @@ def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False
 
 
 def per_frame_errors(result: SolveResult, obs) -> np.ndarray:
-    """Mean inlier reprojection error of each frame [N] (pixels)."""
+    """Mean inlier reprojection error of each frame [N] (pixels); NaN for a frame with no inlier observation (its
+    pose is not supported by any track)."""
     use = result.obs_inlier
     total = np.bincount(obs.frame[use], weights=result.obs_error_px[use], minlength=obs.num_frames)
     count = np.bincount(obs.frame[use], minlength=obs.num_frames)
-    return total / np.maximum(count, 1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height: int, image_paths: list[Path],
@@ -183,7 +184,8 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
         "num_observations": int(len(obs.frame)), "num_inlier_observations": int(result.obs_inlier.sum()),
         "mean_reprojection_error_px": float(errors.mean()) if len(errors) else float("nan"),
         "median_reprojection_error_px": float(np.median(errors)) if len(errors) else float("nan"),
-        "per_frame_reprojection_error_px": {n: float(e) for n, e in zip(frame_names, per_frame)},
+        "per_frame_reprojection_error_px": {n: float(e) if np.isfinite(e) else None  # None: no inlier there
+                                            for n, e in zip(frame_names, per_frame)},
         "model_selection": {"requested": config.solver.motion if config.mode == "default" else None,
                             "chosen": result.motion, "warning": result.warning, "models": result.models},
         "focal_hypotheses": result.hypotheses, "loss_history": result.loss_history,
@@ -252,7 +254,8 @@ def load_cached(output_dir: Path, cache_key: str) -> tuple[Optional[CalibrationR
             output_dir=output_dir, cameras=cameras, focal_px=float(summary["focal_px"]), points=points,
             point_valid=valid, mean_error_px=float(summary["mean_reprojection_error_px"]),
             median_error_px=float(summary["median_reprojection_error_px"]),
-            per_frame_error_px=np.array(list(summary["per_frame_reprojection_error_px"].values())),
+            per_frame_error_px=np.array([np.nan if e is None else e
+                                         for e in summary["per_frame_reprojection_error_px"].values()], float),
             motion=summary["motion"], message=summary["message"], mode=summary["mode"],
             timings_s=summary["timings_s"], point_colours=colours, cached=True,
             metrics=summary.get("metrics_vs_reference"))

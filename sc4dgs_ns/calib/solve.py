@@ -207,6 +207,7 @@ class ModelFit:
     score: float = float("nan")
     residual_term: float = float("nan")
     parallax_px: float = 0.0  # 90th percentile over its points of the parallax its cameras see (pixels)
+    frames_explained: int = 0  # frames with at least SolverConfig.min_frame_inliers inlier observations
     note: str = ""
 
     def summary(self) -> dict:
@@ -214,7 +215,7 @@ class ModelFit:
                 "penalty": self.score - self.residual_term, "num_params": self.num_params, "cost": self.cost,
                 "focal_init": self.focal_init, "focal_px": self.focal_px, "inlier_share": float(self.inlier.mean()),
                 "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0,
-                "parallax_px": self.parallax_px, "note": self.note}
+                "parallax_px": self.parallax_px, "frames_explained": self.frames_explained, "note": self.note}
 
 
 def num_model_params(name: str, num_frames: int, num_points: int) -> int:
@@ -338,16 +339,36 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     return fits
 
 
-def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig) -> list[ModelFit]:
-    """The fits that may be chosen: a translating fit only when the parallax it explains reaches
-    ``config.min_parallax_sigmas`` noise sigmas (in noise units: scale-free). Tracks drift by tens of sigmas over
-    their length under a pure rotation (LK on rotating, perspective-distorted patches), and a translating model
-    absorbs that drift into depths and small translations; below that parallax the rotation model, whose final
-    adjustment still frees regularised translations, is the better-conditioned estimate. A forced model is always
-    eligible."""
+def frames_explained(fit: ModelFit, obs: Observations, min_inliers: int) -> int:
+    """How many frames have at least ``min_inliers`` of their observations among the fit's inliers: the frames the
+    model registers (an incremental reconstruction that could not register a frame leaves it at a neighbour's pose,
+    where its observations are outliers)."""
+    return int((np.bincount(obs.frame[fit.inlier], minlength=obs.num_frames) >= min_inliers).sum())
+
+
+def _eligible(fits: list[ModelFit], obs: Observations, var_px2: float, config: SolverConfig) -> list[ModelFit]:
+    """The fits that may be chosen (each other fit gets a ``note`` saying why not); a forced model is always
+    eligible. In auto mode:
+
+    * a fit must register as many frames as the best of them does (:func:`frames_explained`): a model that leaves
+      frames unexplained cannot be preferred to one that explains every frame, whatever its score on the rest;
+    * a translating fit must explain a parallax of ``config.min_parallax_sigmas`` noise sigmas (in noise units:
+      scale-free). Tracks drift by tens of sigmas over their length under a pure rotation (LK on rotating,
+      perspective-distorted patches), and a translating model absorbs that drift into depths and small
+      translations; below that parallax the rotation model, whose final adjustment still frees regularised
+      translations, is the better-conditioned estimate."""
+    for f in fits:
+        f.frames_explained = frames_explained(f, obs, config.min_frame_inliers)
+        f.note = ""
+    if config.motion != "auto":
+        return fits
+    most = max(f.frames_explained for f in fits)
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
     for f in fits:
-        if f.name == "translating" and config.motion == "auto" and f.parallax_px < floor:
+        if f.frames_explained < most:
+            f.note = (f"not eligible: registers {f.frames_explained} of {obs.num_frames} frames (another model "
+                      f"registers {most})")
+        elif f.name == "translating" and f.parallax_px < floor:
             f.note = (f"not eligible: parallax {f.parallax_px:.2f} px < {config.min_parallax_sigmas:.0f} noise "
                       f"sigmas ({floor:.2f} px)")
     return [f for f in fits if not f.note] or fits
@@ -401,17 +422,18 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         raise InputError(f"--config.solver.motion {config.motion}: no {config.motion} reconstruction could be "
                          "started from these tracks; use --config.solver.motion auto")
     var = score_fits(fits, config.outlier_sigmas)
-    eligible = _eligible(fits, var, config)
+    eligible = _eligible(fits, obs, var, config)
     best = min(eligible, key=lambda f: f.score)
-    if best.name == "translating":  # the screening adjustment, completed
+    if best.name == "translating":  # the screening adjustment, completed (the choice stands: it is not re-judged)
         tic = time.perf_counter()
         refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+        refined.frames_explained = frames_explained(refined, obs, config.min_frame_inliers)
         fits = [refined if f is best else f for f in fits]
+        eligible = [refined if f is best else f for f in eligible]
         best = refined
         var = score_fits(fits, config.outlier_sigmas)
-        eligible = [f for f in _eligible(fits, var, config) if f is not best] + [best]
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
@@ -428,6 +450,10 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         warning = "; ".join(w for w in (warning, (
             f"only {share:.0%} of the track observations fit the chosen {best.name} model: the tracks are "
             "unreliable (too short, or mismatched across large motions); check tracks.png")) if w)
+    if best.frames_explained < n:
+        warning = "; ".join(w for w in (warning, (
+            f"{n - best.frames_explained} frame(s) have fewer than {config.min_frame_inliers} inlier observations "
+            "under every model: their poses are not supported by the tracks; check tracks.png")) if w)
     models = [f.summary() for f in fits]
     hypotheses = [{"model": f.name, "focal_init": f.focal_init, "focal_final": f.focal_px, "cost": f.cost}
                   for f in fits if f.name != "static"]

@@ -98,3 +98,23 @@ def test_model_score_counts_parameters_and_caps_outliers():
     assert fits[0].residual_term == pytest.approx(fits[1].residual_term)
     assert fits[1].score - fits[0].score == pytest.approx(np.log(2000) * (fits[1].num_params - fits[0].num_params))
     assert fits[0].residual_term == pytest.approx(990 * 2 * np.log(2) + 10 * 9.0)  # sigma^2 = median e^2 / 2 ln 2
+
+
+def test_a_model_that_leaves_frames_unregistered_is_not_eligible():
+    from sc4dgs_ns.calib.solve import ModelFit, _eligible, num_model_params, score_fits
+
+    st = make_tracks("orbit", 10, seed=2)
+    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
+    m = len(obs.frame)
+    everywhere = ModelFit("rotation", "", None, np.ones(obs.num_points, bool), np.ones(m, bool), np.full(m, 0.6),
+                          0.0, 1.0, 1.0, num_model_params("rotation", 10, obs.num_points))
+    err = np.full(m, 0.1)
+    err[obs.frame >= 7] = 50.0  # the last 3 frames left at a neighbour's pose: all their observations are outliers
+    partial = ModelFit("translating", "", None, np.ones(obs.num_points, bool), err < 3.0, err, 0.0, 1.0, 1.0,
+                       num_model_params("translating", 10, obs.num_points), parallax_px=1e6)
+    var = score_fits([everywhere, partial], outlier_sigmas=3.0)
+    eligible = _eligible([everywhere, partial], obs, var, SolverConfig())
+    assert eligible == [everywhere]
+    assert partial.frames_explained == 7 and "registers 7 of 10 frames" in partial.note
+    forced = _eligible([partial], obs, var, SolverConfig(motion="translating"))
+    assert forced == [partial] and partial.note == ""
