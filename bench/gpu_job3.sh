@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # DAVIS bmx-trees end to end on one GPU (H100/H200; carry .whl and .gpu), alone on the machine so its times are
 # clean: calibration from scratch, ns-train with the sc4dgs preset, ns-eval, fixed-camera and bullet-time renders
-# (as images: the GPU machines lack ffmpeg). Checkpoints every 2000 steps, so a run cut by TRAIN_LIMIT_S (default
-# 470 s) is still evaluated at its last checkpoint. Logs under $OUT as it goes. Extra arguments go to ns-train.
+# (as images: the GPU machines lack ffmpeg). Checkpoints every 2200 steps
+# (never an opacity-reset step, a multiple of 3000), so a run cut by TRAIN_LIMIT_S (default 470 s) is still
+# evaluated at its last checkpoint. Logs under $OUT as it goes. Extra arguments go to ns-train.
 # RUN_TESTS=1 runs the CUDA tests (bench/gpu_tests.sh) afterwards, bounded by TESTS_LIMIT_S.
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
@@ -15,7 +16,7 @@ cp -r $D/images $D/masks $W/davis/   # no calibration cache: timed from scratch
 cfg=$W/runs/davis/sc4dgs/run/config.yml
 t0=$(date +%s)
 timeout ${TRAIN_LIMIT_S:-470} ns-train sc4dgs --data $W/davis --output-dir $W/runs --experiment-name davis \
-  --timestamp run --vis tensorboard --steps-per-eval-all-images 1000000 --steps-per-save 2000 \
+  --timestamp run --vis tensorboard --steps-per-eval-all-images 1000000 --steps-per-save 2200 \
   --save-only-latest-checkpoint True --viewer.quit-on-train-completion True "$@" > "$OUT/davis-train.log" 2>&1
 echo "ns-train rc $? after $(( $(date +%s) - t0 )) s; checkpoint: $(ls $W/runs/davis/sc4dgs/run/nerfstudio_models 2>&1)" | tee -a "$LOG"
 t1=$(date +%s)
