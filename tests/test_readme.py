@@ -10,14 +10,13 @@ import re
 import shutil
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from readme_commands import fenced_commands  # noqa: E402
+from viser_client import ns_viewer  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -113,21 +112,5 @@ def test_readme_commands_run(small_orbit, tmp_path):
 
 def _viewer_starts(argv: list[str], cwd: Path, timeout_s: float = 300.0) -> None:
     """``ns-viewer`` as the README spells it loads the run and serves it (its websocket URL printed); stopped then."""
-    process = subprocess.Popen([str(Path(sys.executable).parent / argv[0]), *argv[1:]], cwd=cwd, env=_env(),
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
-    reader.start()
-    try:
-        deadline = time.monotonic() + timeout_s
-        while not any(re.search(r"ws://[\w.:-]+:\d+", line) for line in list(lines)):
-            assert process.poll() is None, "ns-viewer exited:\n" + "".join(lines)[-3000:]
-            assert time.monotonic() < deadline, "ns-viewer did not start:\n" + "".join(lines)[-3000:]
-            time.sleep(0.2)
-    finally:
-        process.terminate()
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=10)
+    with ns_viewer([str(Path(sys.executable).parent / argv[0]), *argv[1:]], _env(), cwd=cwd, timeout_s=timeout_s):
+        pass

@@ -4,15 +4,11 @@ slider, and the rendered frames change where the object moved while the rest of 
 from __future__ import annotations
 
 import os
-import re
 import socket
 import subprocess
 import sys
-import threading
-import time
-from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Iterator, List, Tuple
+from typing import Tuple
 
 import numpy as np
 import pytest
@@ -24,7 +20,7 @@ from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene
 from sc4dgs_ns.synth.ground_truth import GroundTruth, load_ground_truth
 
-from viser_client import ViserClient
+from viser_client import ViserClient, ns_viewer
 
 pytestmark = pytest.mark.slow
 
@@ -99,41 +95,11 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def _collect_lines(stream: IO[str], lines: List[str]) -> None:
-    for line in stream:
-        lines.append(line)
-
-
-@contextmanager
-def ns_viewer(config: Path) -> Iterator[str]:
-    """Run ``ns-viewer`` on ``config``, bound to loopback; yields its websocket URL and always stops it."""
-    process = subprocess.Popen(
-        [str(BIN / "ns-viewer"), "--load-config", str(config), "--viewer.websocket-host", "127.0.0.1",
-         "--viewer.websocket-port", str(_free_port()), "--viewer.image-format", "png"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
-    lines: List[str] = []
-    reader = threading.Thread(target=_collect_lines, args=(process.stdout, lines), daemon=True)
-    reader.start()
-    try:
-        # viser moves on to the next port when one is taken, and prints the one it bound.
-        pattern = re.compile(r"ws://127\.0\.0\.1:\d+")
-        deadline = time.monotonic() + TIMEOUT_S
-        while not (url := next((m.group(0) for m in map(pattern.search, list(lines)) if m), None)):
-            assert process.poll() is None, "ns-viewer exited:\n" + "".join(lines)[-3000:]
-            assert time.monotonic() < deadline, "ns-viewer did not start:\n" + "".join(lines)[-3000:]
-            time.sleep(0.2)
-        yield url
-    except BaseException:
-        print("ns-viewer output:\n" + "".join(lines)[-4000:])  # shown by pytest with the failure
-        raise
-    finally:
-        process.terminate()
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=10)
-        reader.join(timeout=5)
+def _serve(config: Path):
+    """``ns-viewer`` on ``config``, bound to loopback (a context manager yielding its websocket URL)."""
+    return ns_viewer([str(BIN / "ns-viewer"), "--load-config", str(config), "--viewer.websocket-host", "127.0.0.1",
+                      "--viewer.websocket-port", str(_free_port()), "--viewer.image-format", "png"], _env(),
+                     timeout_s=TIMEOUT_S)
 
 
 def _frame_at(client: ViserClient, time_value: float, shape: Tuple[int, int, int]) -> np.ndarray:
@@ -153,7 +119,7 @@ def test_time_slider_moves_the_object_in_the_rendered_frame(trained):
     config, gt = trained
     height, width = gt.cameras.height, gt.cameras.width
     shape = (height, width, 3)
-    with ns_viewer(config) as url, ViserClient(url) as client:
+    with _serve(config) as url, ViserClient(url) as client:
         first = client.frustum("/cameras/camera_00000", timeout_s=TIMEOUT_S)  # training frame 0, time 0
         assert client.gui_input("Time").kind == "GuiAddSliderMessage"
         assert client.gui_input("Time").value == 0.0

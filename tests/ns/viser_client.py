@@ -10,10 +10,14 @@ nerfstudio's world scaled by :data:`VISER_SCALE` and, like ``ViewerCameraMessage
 
 from __future__ import annotations
 
+import re
+import subprocess
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from pathlib import Path
+from typing import Any, Callable, Dict, Iterator, List, Optional, Tuple
 
 import cv2
 import msgspec
@@ -25,6 +29,36 @@ from sc4dgs_ns.geometry import quat_to_rotmat
 
 VISER_SCALE = 10.0
 """Viser units per nerfstudio world unit (nerfstudio's ``VISER_NERFSTUDIO_SCALE_RATIO``)."""
+
+
+@contextmanager
+def ns_viewer(argv: List[str], env: Dict[str, str], cwd: Optional[Path] = None,
+              timeout_s: float = 300.0) -> Iterator[str]:
+    """Run a viewer command (``argv``: ``ns-viewer ...`` with the executable's path first) until it prints its
+    websocket URL; yields that URL and always stops the process. Its output is printed when the block fails."""
+    process = subprocess.Popen(argv, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: List[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
+    reader.start()
+    try:
+        pattern = re.compile(r"ws://[\w.:-]+:\d+")  # viser moves on when a port is taken, and prints the one it bound
+        deadline = time.monotonic() + timeout_s
+        while not (url := next((m.group(0) for m in map(pattern.search, list(lines)) if m), None)):
+            assert process.poll() is None, "ns-viewer exited:\n" + "".join(lines)[-3000:]
+            assert time.monotonic() < deadline, "ns-viewer did not start:\n" + "".join(lines)[-3000:]
+            time.sleep(0.2)
+        yield url
+    except BaseException:
+        print("ns-viewer output:\n" + "".join(lines)[-4000:])  # shown by pytest with the failure
+        raise
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=10)
+        reader.join(timeout=5)
 
 
 @dataclass
