@@ -6,8 +6,11 @@ Layouts, detected from the path given:
   optional ``<scene>/masks/`` (png with the same stems, non-zero = moving). A folder that directly holds the images
   works too.
 * **video**: a video file (mp4/mov/avi/mkv), or a folder holding exactly one, with optional ``masks/`` beside it
-  (matched to the frames in name order). Frames are decoded once into ``<cache_dir>/frames/`` (default
-  ``<scene>/sc4dgs/frames/``) so that every frame has an image file.
+  (matched to the frames in name order: one per frame of the video, or one per decoded frame). Frames are decoded
+  once into ``<cache_dir>/frames/`` (default ``<scene>/sc4dgs/frames/``) so that every frame has an image file,
+  with :class:`VideoOptions`: a target frame rate, at most ``max_frames`` frames evenly spread over the clip, and
+  the long side resized to ``max_long_side_px`` (phone footage is 4K). The container's rotation flag is applied
+  (a portrait phone clip gives portrait frames). Frames are named after their index in the video (``00042``).
 * **DAVIS**: ``JPEGImages/<res>/<seq>/`` + ``Annotations/<res>/<seq>/`` (palette PNGs, non-zero = moving); the path
   is the DAVIS root (holding one sequence) or the sequence folder.
 * **nerfies / HyperNeRF / NeRF-DS**: ``rgb/<scale>x/``, ``dataset.json`` (``ids``), optional ``metadata.json``
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import json
 import re
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -35,7 +39,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageFile, UnidentifiedImageError
 
-from sc4dgs_ns.calib.config import CALIBRATION_FILE, TRACKS_FILE
+from sc4dgs_ns.calib.config import CALIBRATION_FILE, TRACKS_FILE, check_settings
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import normalised_times
 from sc4dgs_ns.io_utils import atomic_dir, sha256_file, write_json_atomic
@@ -49,6 +53,36 @@ OUTPUT_MARKERS = (CALIBRATION_FILE, TRACKS_FILE)
 """Files only an sc4dgs output folder holds: such a folder is never read as a scene."""
 EXACT_MODES = ("RGB", "L")
 """PIL modes whose pixels nerfstudio's loader (``np.array(Image.open(f), dtype=uint8)``) reads as we do."""
+MASKS_DIR_NAME = "masks"
+"""The masks the calibration used, as ``<output>/masks/<frame name>.png`` (0 = static, 255 = moving)."""
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """How a video is decoded into frames. Image folders are read as given: their frames are never resized or
+    dropped (resize them beforehand, or train at a lower resolution with nerfstudio's
+    ``--pipeline.datamanager.camera-res-scale-factor``)."""
+
+    max_frames: int = 0
+    """Keep at most this many frames, evenly spread over the whole clip (first and last frame kept), after the
+    target frame rate; 0 keeps every frame."""
+    target_fps: float = 0.0
+    """Decode at this frame rate (every k-th frame of the container's rate, k from the two rates); 0, or a rate at
+    or above the container's, keeps the container's rate."""
+    max_long_side_px: int = 960
+    """Resize frames whose long side is larger than this (pixels; area interpolation, aspect kept); 0 keeps the
+    video's size."""
+
+    def validate(self, prefix: str = "--") -> None:
+        """Raise :class:`InputError` naming the first setting that cannot work."""
+        check_settings(prefix, [
+            (isinstance(self.max_frames, int) and (self.max_frames == 0 or self.max_frames >= MIN_FRAMES),
+             "max_frames", f"must be 0 (every frame) or >= {MIN_FRAMES}"),
+            (isinstance(self.target_fps, (int, float)) and math.isfinite(self.target_fps) and self.target_fps >= 0,
+             "target_fps", "must be 0 (the video's rate) or > 0"),
+            (isinstance(self.max_long_side_px, int) and (self.max_long_side_px == 0 or self.max_long_side_px >= 16),
+             "max_long_side_px", "must be 0 (no resize) or >= 16"),
+        ], self)
 
 
 @dataclass
@@ -62,6 +96,7 @@ class Frames:
     image_paths: list[Path]  # [N] one image file per frame
     source: Path  # the path the frames were loaded from
     reference_cameras: Optional[Path] = None  # gt_transforms.json or nerfies camera/ folder, if present
+    mask_paths: Optional[list[Path]] = None  # [N] the given mask file of each frame (read with read_frame_mask)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -86,7 +121,8 @@ def default_output_dir(data: Path) -> Path:
     return scene_dir(data) / OUTPUT_DIR_NAME
 
 
-def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Optional[int] = None) -> Frames:
+def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Optional[int] = None,
+                video: Optional[VideoOptions] = None, progress: bool = False) -> Frames:
     """Load a scene from any supported layout (see the module docstring).
 
     Args:
@@ -94,7 +130,11 @@ def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Opt
         cache_dir: the output folder, where decoded video frames and converted images go (``<cache_dir>/frames/``);
             default ``<scene>/sc4dgs/``. It may not be the input folder itself.
         nerfies_scale: which ``rgb/<scale>x/`` folder to read; default the highest resolution present.
+        video: how a video is decoded (default :class:`VideoOptions`); unused for image layouts.
+        progress: show a progress bar while a video is decoded.
     """
+    video = video if video is not None else VideoOptions()
+    video.validate()
     data = Path(data)
     if not data.exists():
         raise InputError(f"{data}: not found; give a scene folder (images/), a video file, or a DAVIS/nerfies folder")
@@ -102,7 +142,7 @@ def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Opt
     if data.is_file():
         if data.suffix.lower() in VIDEO_EXTENSIONS:
             _check_output_apart(cache_dir, data.parent)
-            return _load_video(data, data.parent / "masks", cache_dir)
+            return _load_video(data, data.parent / "masks", cache_dir, video, progress)
         raise InputError(f"{data}: not a video ({', '.join(VIDEO_EXTENSIONS)}); give a video file or a scene folder")
     markers = [m for m in OUTPUT_MARKERS if (data / m).is_file()]
     if markers:
@@ -139,7 +179,7 @@ def load_frames(data: Path, cache_dir: Optional[Path] = None, nerfies_scale: Opt
     if readings["davis"]:
         return _load_davis_root(data, cache_dir)
     if videos:
-        return _load_video(videos[0], data / "masks", cache_dir)
+        return _load_video(videos[0], data / "masks", cache_dir, video, progress)
     if flat_images:
         return _load_image_folder(data, data, data / "masks", cache_dir)
     raise InputError(f"{data}: no images/ folder, video, DAVIS or nerfies layout found; "
@@ -218,6 +258,22 @@ def read_mask(path: Path) -> np.ndarray:
     return index.reshape(index.shape[0], index.shape[1], -1).any(axis=-1)
 
 
+def fit_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
+    """A mask ``[h, w]`` bool resized to ``[height, width]``: a pixel is moving when any part of it was (area
+    interpolation, then > 0), so that shrinking never turns a moving pixel static."""
+    if mask.shape == (height, width):
+        return mask
+    resized = cv2.resize(mask.astype(np.uint8) * 255, (width, height), interpolation=cv2.INTER_AREA)
+    return resized > 0
+
+
+def read_frame_mask(path: Path, height: int, width: int) -> np.ndarray:
+    """The motion mask ``[height, width]`` bool of one frame from its mask file: :func:`read_mask`, resized with
+    :func:`fit_mask` when the file has another size (a video's masks given at the size of the video, before its
+    frames were resized). What the calibration and the training both read."""
+    return fit_mask(read_mask(path), height, width)
+
+
 def _stack_images(paths: list[Path]) -> tuple[np.ndarray, bool]:
     """Decode ``paths`` -> (``[N, H, W, 3]`` uint8, whether every file reads the same in nerfstudio's loader)."""
     first, exact = decode_image(paths[0])
@@ -250,10 +306,11 @@ def _check_count(paths: list[Path], source: Path) -> None:
         raise InputError(f"{source}: only {len(paths)} frame(s); at least {MIN_FRAMES} are needed")
 
 
-def _stack_masks(paths: list[Path], height: int, width: int) -> np.ndarray:
+def _stack_masks(paths: list[Path], height: int, width: int, resize: bool = False) -> np.ndarray:
+    """Masks ``[N, H, W]`` bool of ``paths``; with ``resize``, masks of another size are fitted (a resized video)."""
     masks = np.empty((len(paths), height, width), dtype=bool)  # [N, H, W]
     for i, path in enumerate(paths):
-        mask = read_mask(path)
+        mask = read_frame_mask(path, height, width) if resize else read_mask(path)
         if mask.shape != (height, width):
             raise InputError(f"{path}: mask size {mask.shape[1]}x{mask.shape[0]} does not match the frames "
                              f"({width}x{height})")
@@ -304,7 +361,7 @@ def _load_image_folder(scene: Path, image_dir: Path, mask_dir: Path, cache_dir: 
     masks = None if mask_paths is None else _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2])
     return Frames(rgb=rgb, masks=masks, times=normalised_times(len(paths)), names=names,
                   image_paths=_normalised_frames(paths, rgb, exact, cache_dir), source=scene,
-                  reference_cameras=_reference_cameras(scene))
+                  reference_cameras=_reference_cameras(scene), mask_paths=mask_paths)
 
 
 def _load_davis_root(root: Path, cache_dir: Path) -> Frames:
@@ -326,29 +383,51 @@ def _load_davis_root(root: Path, cache_dir: Path) -> Frames:
     return frames
 
 
-def _load_video(video: Path, mask_dir: Path, cache_dir: Path) -> Frames:
+def _load_video(video: Path, mask_dir: Path, cache_dir: Path, options: VideoOptions, progress: bool) -> Frames:
     frames_dir = cache_dir / "frames"
     stat = video.stat()
-    manifest = {"video": str(video.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+    manifest = {"video": str(video.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
+                "max_frames": options.max_frames, "target_fps": float(options.target_fps),
+                "max_long_side_px": options.max_long_side_px}
     if not _cache_manifest_matches(frames_dir / "source.json", manifest):
-        rgb_list = _decode_video(video)
-        _write_frames_dir(frames_dir, rgb_list, [f"{i:05d}" for i in range(len(rgb_list))], manifest)
-    paths = _listed_images(frames_dir)
+        decoded = decode_video(video, options, progress)
+        _write_frames_dir(frames_dir, decoded.rgb, [f"{i:05d}" for i in decoded.indices], manifest,
+                          decoded=decoded.summary())
+    summary = json.loads((frames_dir / "source.json").read_text())["decoded"]
+    indices = np.asarray(summary["indices"], dtype=np.int64)  # [N] frame index in the video
+    paths = [frames_dir / f"{i:05d}.png" for i in indices]
     _check_count(paths, video)
     rgb, _ = _stack_images(paths)  # our own 8-bit RGB PNGs
-    masks = None
-    if mask_dir.is_dir():
-        _refuse_lossy_masks(mask_dir)
-        mask_paths = sorted((p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() == ".png"),
-                            key=lambda p: natural_key(p.name))
-        if len(mask_paths) != len(paths):
-            extra = len(mask_paths) > len(paths)
-            first_bad = mask_paths[len(paths)] if extra else mask_dir / f"{len(mask_paths):05d}.png"
-            raise InputError(f"{first_bad}: {len(mask_paths)} masks for {len(paths)} video frames; "
-                             "give one mask per frame (matched in name order) or none")
-        masks = _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2])
-    return Frames(rgb=rgb, masks=masks, times=normalised_times(len(paths)), names=[p.stem for p in paths],
-                  image_paths=paths, source=video, reference_cameras=_reference_cameras(video.parent))
+    mask_paths = _video_mask_files(mask_dir, indices, int(summary["source_frames"]))
+    masks = None if mask_paths is None else _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2], resize=True)
+    return Frames(rgb=rgb, masks=masks, times=_index_times(indices), names=[p.stem for p in paths],
+                  image_paths=paths, source=video, reference_cameras=_reference_cameras(video.parent),
+                  mask_paths=mask_paths)
+
+
+def _index_times(indices: np.ndarray) -> np.ndarray:
+    """Times ``[N]`` float32 in [0, 1] of frames at video frame ``indices`` ``[N]`` (a constant frame rate)."""
+    span = indices[-1] - indices[0]
+    return ((indices - indices[0]) / span).astype(np.float32) if span > 0 else normalised_times(len(indices))
+
+
+def _video_mask_files(mask_dir: Path, indices: np.ndarray, source_frames: int) -> Optional[list[Path]]:
+    """The given mask of each decoded frame: ``mask_dir``'s PNGs in name order are one per frame of the video
+    (``source_frames``; picked at ``indices``) or one per decoded frame. None without ``mask_dir``."""
+    if not mask_dir.is_dir():
+        return None
+    _refuse_lossy_masks(mask_dir)
+    files = sorted((p for p in mask_dir.iterdir() if p.is_file() and p.suffix.lower() == ".png"),
+                   key=lambda p: natural_key(p.name))
+    if len(files) == source_frames:
+        return [files[i] for i in indices]
+    if len(files) == len(indices):
+        return files
+    counts = f"{source_frames} video frames" if source_frames == len(indices) else \
+        f"{source_frames} video frames, {len(indices)} decoded"
+    first_bad = files[len(indices)] if len(files) > len(indices) else mask_dir / f"{len(files):05d}.png"
+    raise InputError(f"{first_bad}: {len(files)} masks for {counts}; give one mask per frame (matched in name "
+                     "order) or none")
 
 
 def _cache_manifest_matches(manifest_path: Path, manifest: dict, count: Optional[int] = None) -> bool:
@@ -358,6 +437,7 @@ def _cache_manifest_matches(manifest_path: Path, manifest: dict, count: Optional
         stored = json.loads(manifest_path.read_text())
         digests = stored.pop("sha256")
         stored_count = stored.pop("count")
+        stored.pop("decoded", None)
     except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError):
         return False
     present = _image_files(manifest_path.parent)
@@ -366,32 +446,124 @@ def _cache_manifest_matches(manifest_path: Path, manifest: dict, count: Optional
     return isinstance(digests, dict) and all(digests.get(p.name) == sha256_file(p) for p in present)
 
 
-def _write_frames_dir(frames_dir: Path, rgb_frames, names: list[str], manifest: dict) -> None:
+def _write_frames_dir(frames_dir: Path, rgb_frames, names: list[str], manifest: dict,
+                      decoded: Optional[dict] = None) -> None:
     """Write 8-bit RGB frames ``[H, W, 3]`` as ``<name>.png`` into ``frames_dir`` (replaced as a whole) with
-    ``source.json``: ``manifest`` plus the count and SHA-256 of every file."""
+    ``source.json``: ``manifest`` plus the count and SHA-256 of every file (and ``decoded``: what a video's
+    decoding found, not part of the cache key)."""
     with atomic_dir(frames_dir) as tmp:
         for name, img in zip(names, rgb_frames):
             if not cv2.imwrite(str(tmp / f"{name}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                 raise InputError(f"{frames_dir}: cannot write frame {name}.png; check the disk space and "
                                  "permissions, or give --output elsewhere")
         digests = {f"{name}.png": sha256_file(tmp / f"{name}.png") for name in names}
-        write_json_atomic(tmp / "source.json", {**manifest, "count": len(names), "sha256": digests})
+        extra = {"decoded": decoded} if decoded is not None else {}
+        write_json_atomic(tmp / "source.json", {**manifest, "count": len(names), "sha256": digests, **extra})
 
 
-def _decode_video(video: Path) -> list[np.ndarray]:
+@dataclass
+class DecodedVideo:
+    """The frames kept from one video and what the container said about it."""
+
+    rgb: list[np.ndarray]  # [N] frames [H, W, 3] uint8 RGB, resized
+    indices: np.ndarray  # [N] int, index of each kept frame in the video
+    source_frames: int  # frames in the video
+    fps: float  # the container's frame rate (0 when it gives none)
+    source_size: tuple[int, int]  # (width, height) of the decoded frames before resizing, rotation applied
+    rotation_deg: int  # the container's rotation flag (applied to the frames)
+
+    def summary(self) -> dict:
+        return {"indices": [int(i) for i in self.indices], "source_frames": self.source_frames, "fps": self.fps,
+                "source_size": list(self.source_size), "rotation_deg": self.rotation_deg}
+
+
+def select_frame_indices(num_frames: int, fps: float, target_fps: float, max_frames: int) -> np.ndarray:
+    """Indices ``[M]`` of the frames to keep of a ``num_frames`` video at ``fps``: every ``fps / target_fps``-th
+    frame (rounded to the nearest frame; all of them when ``target_fps`` is 0, at or above ``fps``, or ``fps`` is
+    unknown), then at most ``max_frames`` (0: no limit) of those, evenly spread with the first and last kept."""
+    indices = np.arange(num_frames)
+    if target_fps > 0 and fps > target_fps:
+        step = fps / target_fps  # source frames per kept frame, > 1
+        indices = np.unique(np.rint(np.arange(0.0, num_frames - 0.5, step)).astype(np.int64))
+        indices = indices[indices < num_frames]
+    if 0 < max_frames < len(indices):
+        indices = indices[np.unique(np.rint(np.linspace(0, len(indices) - 1, max_frames)).astype(np.int64))]
+    return indices
+
+
+def resized_size(width: int, height: int, max_long_side_px: int) -> tuple[int, int]:
+    """(width, height) with the long side at most ``max_long_side_px`` (0: unchanged), aspect kept."""
+    long_side = max(width, height)
+    if max_long_side_px <= 0 or long_side <= max_long_side_px:
+        return width, height
+    scale = max_long_side_px / long_side
+    return max(1, round(width * scale)), max(1, round(height * scale))
+
+
+def _open_video(video: Path) -> cv2.VideoCapture:
     capture = cv2.VideoCapture(str(video))
     if not capture.isOpened():
         raise InputError(f"{video}: cannot open the video (unknown codec or corrupt file); convert it to mp4 (H.264)")
-    frames = []
-    while True:
-        ok, bgr = capture.read()
-        if not ok:
-            break
-        frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    capture.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)  # OpenCV's default with FFmpeg, made explicit
+    return capture
+
+
+def _decode_pass(video: Path, keep: set[int], max_long_side_px: int, progress: bool, expected: int):
+    """Read ``video`` once: (the frames whose index is in ``keep``, RGB, resized, their indices, the number of
+    frames in the stream, the frames' size before resizing). The other frames are grabbed without being converted,
+    and each kept frame is resized as it comes, so a 4K clip is never held in memory."""
+    from rich.progress import Progress
+
+    rgb, kept, source_size, index = [], [], (0, 0), 0
+    capture = _open_video(video)
+    try:
+        with Progress(transient=True, disable=not progress) as bar:
+            task = bar.add_task(f"decoding {video.name}", total=expected or None)
+            while capture.grab():
+                if index in keep:
+                    ok, bgr = capture.retrieve()
+                    if not ok:
+                        raise InputError(f"{video}: frame {index} cannot be decoded; check the file plays and "
+                                         "re-encode it")
+                    source_size = (bgr.shape[1], bgr.shape[0])
+                    size = resized_size(*source_size, max_long_side_px)
+                    if size != source_size:
+                        bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+                    rgb.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                    kept.append(index)
+                index += 1
+                bar.update(task, completed=index)
+    finally:
+        capture.release()
+    return rgb, kept, index, source_size
+
+
+def decode_video(video: Path, options: VideoOptions, progress: bool = False) -> DecodedVideo:
+    """Decode the frames of ``video`` that ``options`` keep (:func:`select_frame_indices`), resized
+    (:func:`resized_size`), as RGB. The selection uses the container's frame count; when the stream holds another
+    number of frames (or the container gives none), the selection is made again on the true count and the video
+    read a second time."""
+    capture = _open_video(video)
+    fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    rotation = int(capture.get(cv2.CAP_PROP_ORIENTATION_META) or 0)
     capture.release()
-    if not frames:
+    fps = fps if math.isfinite(fps) and fps > 0 else 0.0
+    if count <= 0:  # no count in the container: count the frames first
+        count = _decode_pass(video, set(), options.max_long_side_px, progress, 0)[2]
+    indices = select_frame_indices(count, fps, options.target_fps, options.max_frames)
+    rgb, kept, seen, source_size = _decode_pass(video, set(indices.tolist()), options.max_long_side_px, progress,
+                                                count)
+    if seen != count:
+        count = seen
+        indices = select_frame_indices(count, fps, options.target_fps, options.max_frames)
+        if kept != indices.tolist():
+            rgb, kept, seen, source_size = _decode_pass(video, set(indices.tolist()), options.max_long_side_px,
+                                                        progress, count)
+    if not rgb:
         raise InputError(f"{video}: no frame could be decoded; check the file plays and re-encode it")
-    return frames
+    return DecodedVideo(rgb=rgb, indices=np.asarray(kept, dtype=np.int64), source_frames=count, fps=fps,
+                        source_size=source_size, rotation_deg=rotation)
 
 
 def _load_nerfies(root: Path, scale: Optional[int], cache_dir: Path) -> Frames:
@@ -433,15 +605,17 @@ def _load_nerfies(root: Path, scale: Optional[int], cache_dir: Path) -> Frames:
     rgb, exact = _stack_images(paths)
     span = raw_times.max() - raw_times.min()
     times = ((raw_times - raw_times.min()) / span).astype(np.float32) if span > 0 else normalised_times(len(ids))
-    masks = None
+    masks, mask_paths = None, None
     for mask_dir in (root / "masks" / f"{scale}x", root / "mask" / f"{scale}x", root / "masks", root / "mask"):
         if mask_dir.is_dir():
-            masks = _stack_masks(_masks_by_stem(mask_dir, ids), rgb.shape[1], rgb.shape[2])
+            mask_paths = _masks_by_stem(mask_dir, ids)
+            masks = _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2])
             break
     camera_dir = root / "camera"
     return Frames(rgb=rgb, masks=masks, times=times, names=ids,
                   image_paths=_normalised_frames(paths, rgb, exact, cache_dir), source=root,
-                  reference_cameras=camera_dir if camera_dir.is_dir() else _reference_cameras(root))
+                  reference_cameras=camera_dir if camera_dir.is_dir() else _reference_cameras(root),
+                  mask_paths=mask_paths)
 
 
 def _read_json(path: Path) -> dict:

@@ -36,7 +36,7 @@ from sc4dgs_ns.io_utils import (ensure_writable_dir, output_lock, remove_stale_t
 from sc4dgs_ns.spe.config import SPE_OUTPUTS
 
 if TYPE_CHECKING:
-    from sc4dgs_ns.frames import Frames
+    from sc4dgs_ns.frames import Frames, VideoOptions
 
 CALIBRATION_OUTPUTS = (TRANSFORMS_FILE, PLY_FILE, POINTS_FILE, TRAJECTORY_FILE)
 """What the calibration always writes besides calibration.json."""
@@ -63,6 +63,7 @@ class CalibrationResult:
     point_colours: Optional[np.ndarray] = None  # [H, 3] uint8 mean colour of each point over its sightings
     cached: bool = False
     metrics: Optional[dict] = None  # against the reference cameras, when given/found
+    given_mask_paths: Optional[list[Path]] = None  # [N] the scene's own mask file of each frame, if it has masks
 
     @property
     def transforms_path(self) -> Path:
@@ -293,16 +294,19 @@ def usable_reference(path: Optional[Path], frame_names: Sequence[str]) -> Option
 
 
 def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optional[CalibrationConfig] = None,
-                    progress: bool = True) -> CalibrationResult:
+                    progress: bool = True, video: Optional[VideoOptions] = None) -> CalibrationResult:
     """Run SPE + self-calibration on a scene and write every output into ``output_dir`` (default
     ``<scene>/sc4dgs/``); a second call with the same frames, masks, config and reference returns the cached
-    result. Every setting and the output folder are checked before any work."""
+    result. ``video`` says how a video input is decoded (:class:`~sc4dgs_ns.frames.VideoOptions`). Every setting
+    and the output folder are checked before any work."""
     from sc4dgs_ns.frames import default_output_dir, load_frames
     from sc4dgs_ns.spe.extract import extract_structural_points
     from sc4dgs_ns.spe.visualise import write_track_pictures
 
     config = config if config is not None else CalibrationConfig()
     config.validate()
+    if video is not None:
+        video.validate()
     data = Path(data)
     if not data.exists():
         raise InputError(f"--data {data}: not found; give a scene folder or a video")
@@ -314,7 +318,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
         remove_stale_temps(output_dir / Path(COLMAP_DIR).parent, [Path(COLMAP_DIR).name])
         timings: dict = {}
         tic = time.perf_counter()
-        frames = load_frames(data, cache_dir=output_dir)
+        frames = load_frames(data, cache_dir=output_dir, video=video, progress=progress)
         timings["load_frames"] = time.perf_counter() - tic
         reference_path = config.reference
         if reference_path is None and frames.reference_cameras is not None \
@@ -327,6 +331,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
         if config.use_cache:
             cached, why_not = load_cached(output_dir, cache_key)
             if cached is not None:
+                cached.given_mask_paths = frames.mask_paths
                 return cached
             if why_not:
                 warn(why_not)
@@ -340,9 +345,11 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
                                    source=str(output_dir / TRACKS_FILE))
         timings["calibrate"] = time.perf_counter() - tic
         converted = [p for p in file_paths if not p.startswith("..") and not Path(p).is_absolute()]
-        return write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths, list(frames.names),
-                             frames.times, frames.rgb, config, reference, timings, cache_key,
-                             recorded_inputs=[*SPE_OUTPUTS, *converted])
+        calibrated = write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths,
+                                   list(frames.names), frames.times, frames.rgb, config, reference, timings,
+                                   cache_key, recorded_inputs=[*SPE_OUTPUTS, *converted])
+        calibrated.given_mask_paths = frames.mask_paths
+        return calibrated
 
 
 def _tracks_dict(points) -> dict:

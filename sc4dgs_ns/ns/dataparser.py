@@ -5,7 +5,9 @@ input content + config) and reads its ``transforms.json`` and ``structural_point
 ``--use-reference-cameras`` it reads the scene's ``gt_transforms.json`` (or ``--reference-cameras``: a nerfstudio
 transforms.json or a COLMAP model) instead. Poses are oriented, centred and scaled as nerfstudio's own parsers do
 (the applied transform is kept in ``dataparser_transform`` / ``dataparser_scale``). Frames alternate between the
-splits: even frames train, odd frames evaluate (the paper's protocol).
+splits: even frames train, odd frames evaluate (the paper's protocol). Each frame's motion mask file, when the
+scene has masks, goes in ``metadata["motion_mask_filenames"]`` (see :mod:`sc4dgs_ns.ns.datamanager`): the scene's
+own masks, else the ones the calibration wrote in ``<output>/masks/``.
 
 This module is what nerfstudio's dataparser discovery imports (entry point ``nerfstudio.dataparser_configs``), in
 every ``ns-*`` process: it imports no solver and changes nothing global; the process-wide hooks
@@ -41,6 +43,13 @@ class Sc4dgsDataParserConfig(DataParserConfig):
     """Scene: a folder with images/ (+ optional masks/), a video, or a DAVIS / nerfies layout."""
     output_dir: Optional[Path] = None
     """Where the calibration is written and cached (default: <scene>/sc4dgs/)."""
+    max_frames: int = 0
+    """Video input: keep at most this many frames, evenly spread over the clip (0: every frame)."""
+    target_fps: float = 0.0
+    """Video input: decode at this frame rate (0: the video's own)."""
+    max_long_side_px: int = 960
+    """Video input: resize frames whose long side is larger (0: keep the video's size). Image folders are read as
+    given."""
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     """Structural points extraction + self-calibration settings."""
     use_reference_cameras: bool = False
@@ -87,6 +96,7 @@ class _Scene:
     image_paths: list[Path]  # [N]
     points_xyz: Optional[np.ndarray]  # [P, 3]
     points_rgb: Optional[np.ndarray]  # [P, 3] uint8
+    mask_paths: Optional[list[Path]] = None  # [N] motion mask file of each image (None: no masks)
 
 
 def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
@@ -130,15 +140,12 @@ def _ply_file_path(transforms: Path) -> Optional[Path]:
     return transforms.parent / name if name else None
 
 
-def _from_colmap(model_dir: Path, data: Path, cache_dir: Optional[Path]) -> _Scene:
-    """A COLMAP model (cameras/images/points3D); images are looked up in the scene's frames by name (a video's
-    decoded frames go to ``cache_dir``, default ``<scene>/sc4dgs/``)."""
+def _from_colmap(model_dir: Path, frames) -> _Scene:
+    """A COLMAP model (cameras/images/points3D); images are looked up in the scene's ``frames`` by name."""
     from sc4dgs_ns.cameras_io import read_colmap_model
-    from sc4dgs_ns.frames import load_frames
     from sc4dgs_ns.geometry import opencv_w2c_to_opengl_c2w
 
     cameras, xyz, rgb = read_colmap_model(model_dir)
-    frames = load_frames(data, cache_dir=cache_dir)
     index = {Path(name).stem: i for i, name in enumerate(cameras.file_paths)}
     missing = [n for n in frames.names if n not in index]
     if missing:
@@ -147,6 +154,32 @@ def _from_colmap(model_dir: Path, data: Path, cache_dir: Optional[Path]) -> _Sce
     return _Scene(c2w=opencv_w2c_to_opengl_c2w(cameras.w2c[order]), K=cameras.K()[order], width=frames.width,
                   height=frames.height, times=frames.times, image_paths=list(frames.image_paths),
                   points_xyz=xyz if len(xyz) else None, points_rgb=rgb if len(rgb) else None)
+
+
+def motion_mask_files(image_paths: list[Path], given: Optional[list[Path]], given_names: list[str],
+                      output_dir: Path) -> Optional[list[Path]]:
+    """The motion mask file of each image ``image_paths`` (matched by file stem, the frame's name): the scene's own
+    masks (``given``, one per frame ``given_names``), else ``<output_dir>/masks/<name>.png`` as the calibration
+    wrote them (unless its ``calibration.json`` says that it used none); None when some image has no mask."""
+    from sc4dgs_ns.calib.config import CALIBRATION_FILE
+    from sc4dgs_ns.frames import MASKS_DIR_NAME
+
+    names = [Path(p).stem for p in image_paths]
+    if given is not None:
+        by_name = dict(zip(given_names, given))
+        if all(n in by_name for n in names):
+            return [by_name[n] for n in names]
+    masks_dir = output_dir / MASKS_DIR_NAME
+    try:
+        used = json.loads((output_dir / CALIBRATION_FILE).read_text()).get("masks")
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        used = None
+    if isinstance(used, dict):
+        if used.get("source") == "none":
+            return None
+        masks_dir = output_dir / str(used.get("dir", MASKS_DIR_NAME))
+    files = [masks_dir / f"{n}.png" for n in names]
+    return files if all(f.is_file() for f in files) else None
 
 
 class Sc4dgsDataParser(DataParser):
@@ -167,6 +200,8 @@ class Sc4dgsDataParser(DataParser):
         return self._scene
 
     def _read_scene(self) -> _Scene:
+        from sc4dgs_ns.frames import default_output_dir, load_frames, scene_dir
+
         data = Path(self.config.data)
         if data == Path():
             raise InputError("--data is missing; give the scene: a folder with images/ or a video")
@@ -176,19 +211,33 @@ class Sc4dgsDataParser(DataParser):
             from sc4dgs_ns.calib.config import PLY_FILE
             from sc4dgs_ns.calib.pipeline import calibrate_scene
 
-            result = calibrate_scene(data, self.config.output_dir, self.config.calibration, progress=True)
-            return _from_transforms(result.transforms_path, Path(result.output_dir) / PLY_FILE)
+            result = calibrate_scene(data, self.config.output_dir, self.config.calibration, progress=True,
+                                     video=self.video_options())
+            scene = _from_transforms(result.transforms_path, Path(result.output_dir) / PLY_FILE)
+            names = [Path(p).stem for p in scene.image_paths]  # transforms.json lists the frames in order
+            scene.mask_paths = motion_mask_files(scene.image_paths, result.given_mask_paths, names,
+                                                 Path(result.output_dir))
+            return scene
         ref = self.config.reference_cameras
         if ref is None:
             from sc4dgs_ns.frames import REFERENCE_CAMERAS_FILE
 
-            ref = (data if data.is_dir() else data.parent) / REFERENCE_CAMERAS_FILE
+            ref = scene_dir(data) / REFERENCE_CAMERAS_FILE
             if not ref.is_file():
                 raise InputError(f"--data {data}: no {REFERENCE_CAMERAS_FILE} for --use-reference-cameras; "
                                  "give one with --reference-cameras PATH")
-        if ref.is_dir():
-            return _from_colmap(ref, data, self.config.output_dir)
-        return _from_transforms(ref, _ply_file_path(ref))
+        output_dir = Path(self.config.output_dir) if self.config.output_dir is not None else default_output_dir(data)
+        frames = load_frames(data, cache_dir=output_dir, video=self.video_options())  # the frames' masks
+        scene = _from_colmap(ref, frames) if ref.is_dir() else _from_transforms(ref, _ply_file_path(ref))
+        scene.mask_paths = motion_mask_files(scene.image_paths, frames.mask_paths, frames.names, output_dir)
+        return scene
+
+    def video_options(self):
+        """How a video input is decoded: the ``max_frames``, ``target_fps``, ``max_long_side_px`` settings."""
+        from sc4dgs_ns.frames import VideoOptions
+
+        return VideoOptions(max_frames=self.config.max_frames, target_fps=self.config.target_fps,
+                            max_long_side_px=self.config.max_long_side_px)
 
     def _depth_range(self, c2w: torch.Tensor, xyz: torch.Tensor) -> Tuple[float, float]:
         """Depth range for random seed points seen by cameras ``c2w`` ``[M, 3, 4]`` (OpenGL), given 3D points
@@ -274,6 +323,11 @@ class Sc4dgsDataParser(DataParser):
                 [scene.image_paths[i] for i in train_ids], self._depth_range(c2w_train, xyz))
             xyz, rgb = torch.cat([xyz, extra_xyz]), torch.cat([rgb, extra_rgb])
 
+        from sc4dgs_ns.ns.datamanager import MOTION_MASK_FILES
+
+        metadata = {"points3D_xyz": xyz, "points3D_rgb": rgb}  # splatfacto's seed points
+        if scene.mask_paths is not None:
+            metadata[MOTION_MASK_FILES] = [scene.mask_paths[i] for i in frame_ids]
         aabb = self.config.scene_scale
         return DataparserOutputs(
             image_filenames=[scene.image_paths[i] for i in frame_ids],
@@ -281,7 +335,7 @@ class Sc4dgsDataParser(DataParser):
             scene_box=SceneBox(aabb=torch.tensor([[-aabb] * 3, [aabb] * 3], dtype=torch.float32)),
             dataparser_transform=transform,
             dataparser_scale=scale,
-            metadata={"points3D_xyz": xyz, "points3D_rgb": rgb},  # splatfacto's seed points
+            metadata=metadata,
         )
 
 

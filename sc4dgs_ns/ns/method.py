@@ -13,14 +13,14 @@ from typing import Any, Dict
 import torch
 
 from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
-from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.engine.trainer import TrainerConfig
 from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 from nerfstudio.plugins.types import MethodSpecification
-from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 from sc4dgs_ns.ns.dataparser import Sc4dgsDataParserConfig
+from sc4dgs_ns.ns.datamanager import Sc4dgsDatamanagerConfig
+from sc4dgs_ns.ns.model import Sc4dgsModelConfig
 from sc4dgs_ns.ns.presets import CONFIGS_DIR, Preset, apply_overrides, load_preset
 
 
@@ -49,7 +49,7 @@ def _optimizers(max_steps: int) -> Dict[str, Any]:
 
 def sc4dgs_trainer_config(method_name: str, max_steps: int) -> TrainerConfig:
     """The defaults every preset starts from: splatfacto's TrainerConfig (optimizers, eval and save cadence) with
-    the sc4dgs DataParser and model, on CUDA when there is one."""
+    the sc4dgs DataParser, datamanager (motion masks in the batches) and model, on CUDA when there is one."""
     return TrainerConfig(
         steps_per_eval_image=100,
         steps_per_eval_batch=0,
@@ -62,7 +62,7 @@ def sc4dgs_trainer_config(method_name: str, max_steps: int) -> TrainerConfig:
         method_name=method_name,
         max_num_iterations=max_steps,
         pipeline=VanillaPipelineConfig(
-            datamanager=FullImageDatamanagerConfig(dataparser=Sc4dgsDataParserConfig(), cache_images_type="uint8"),
+            datamanager=Sc4dgsDatamanagerConfig(dataparser=Sc4dgsDataParserConfig(), cache_images_type="uint8"),
             model=Sc4dgsModelConfig(),
         ),
         optimizers=_optimizers(max_steps),

@@ -2,14 +2,16 @@
 
 Everything else (densification with gsplat's ``DefaultStrategy``, the (1 - λ) L1 + λ (1 - SSIM) loss, metrics) is
 splatfacto's. The overrides are the deformation, rendering through :func:`sc4dgs_ns.model.rasterize.rasterize_gaussians`
-(gsplat on CUDA, a torch reference on the CPU, so the whole model runs without a GPU) and the offline LPIPS metric.
+(gsplat on CUDA, a torch reference on the CPU, so the whole model runs without a GPU), the offline LPIPS metric and,
+for frames with a motion mask (:mod:`sc4dgs_ns.ns.datamanager`), PSNR and SSIM over their static part
+(``psnr_static``, ``ssim_static``). The masks never enter the loss: the moving object is reconstructed as the rest.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Dict, Iterator, List, Literal, Type, Union
+from typing import Dict, Iterator, List, Literal, Tuple, Type, Union
 
 import torch
 from torch.nn import Parameter
@@ -140,6 +142,26 @@ class Sc4dgsModel(SplatfactoModel):
             loss_dict["deformation_l2"] = self.config.deformation_l2_weight * sum(
                 (offset.float() ** 2).sum(-1).mean() for offset in offsets)
         return loss_dict
+
+    def get_image_metrics_and_images(self, outputs: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor]
+                                     ) -> Tuple[Dict[str, float], Dict[str, torch.Tensor]]:
+        """splatfacto's metrics (PSNR, SSIM, LPIPS on the whole frame) and images, plus ``psnr_static`` and
+        ``ssim_static`` over the pixels outside the frame's motion mask when it has one."""
+        from sc4dgs_ns.eval.masked import masked_psnr, masked_ssim
+        from sc4dgs_ns.ns.datamanager import MOTION_MASK
+
+        metrics, images = super().get_image_metrics_and_images(outputs, batch)
+        if MOTION_MASK not in batch:
+            return metrics, images
+        gt = self.composite_with_background(self.get_gt_img(batch["image"]), outputs["background"])  # [H, W, 3]
+        moving = batch[MOTION_MASK].to(self.device)[..., 0]  # [h, w] bool
+        if moving.shape != gt.shape[:2]:  # the image was downscaled for a training-time evaluation
+            moving = torch.nn.functional.interpolate(moving[None, None].float(), size=gt.shape[:2])[0, 0] > 0
+        gt = torch.moveaxis(gt, -1, 0)[None]  # [1, 3, H, W]
+        pred = torch.moveaxis(outputs["rgb"], -1, 0)[None]  # [1, 3, H, W]
+        metrics["psnr_static"] = masked_psnr(pred, gt, ~moving)
+        metrics["ssim_static"] = masked_ssim(pred, gt, ~moving, self.ssim.win)
+        return metrics, images
 
     @torch.no_grad()
     def deformed_gaussians(self, time: float) -> Dict[str, torch.Tensor]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import pytest
@@ -243,3 +244,20 @@ def test_a_nonfinite_gaussian_cannot_poison_the_shared_mlp():
     (gaussians["means"][finite].sum() + gaussians["scales"][finite].sum()).backward()
     grads = torch.cat([p.grad.reshape(-1) for p in model.deformation.parameters() if p.grad is not None])
     assert torch.isfinite(grads).all() and grads.abs().sum() > 0
+
+
+def test_eval_metrics_on_the_static_part_when_the_frame_has_a_motion_mask():
+    model = _model(deformation_warmup_steps=0)
+    model.eval()
+    gt = torch.full((96, 128, 3), 0.5)  # large enough for LPIPS' AlexNet
+    moving = torch.zeros(96, 128, 1, dtype=torch.bool)
+    moving[10:60, 20:70] = True
+    pred = gt + torch.where(moving, 0.3, 0.02)  # [H, W, 3]
+    outputs = {"rgb": pred, "background": torch.zeros(3)}
+    metrics, _ = model.get_image_metrics_and_images(outputs, {"image": gt, "motion_mask": moving})
+    assert metrics["psnr_static"] == pytest.approx(-10 * math.log10(0.02 ** 2), abs=1e-3)
+    share = float(moving.float().mean())
+    assert metrics["psnr"] == pytest.approx(-10 * math.log10(share * 0.09 + (1 - share) * 0.0004), abs=1e-3)
+    assert metrics["ssim_static"] > metrics["ssim"]
+    plain, _ = model.get_image_metrics_and_images(outputs, {"image": gt})
+    assert "psnr_static" not in plain and plain["psnr"] == pytest.approx(metrics["psnr"])
