@@ -13,9 +13,10 @@ are safe to allow (they only rebuild a scalar from its dtype and raw bytes).
 system has none, :func:`use_bundled_ffmpeg` adds the venv's link to the binary the ``imageio-ffmpeg`` wheel ships.
 
 **Errors.** An uncaught :class:`~sc4dgs_ns.errors.InputError` prints one line
-(:func:`~sc4dgs_ns.errors.install_excepthook`).
+(:func:`~sc4dgs_ns.errors.install_excepthook`), and Ctrl-C prints ``interrupted`` and exits with status 130
+(:func:`~sc4dgs_ns.errors.install_interrupt_handler`; nerfstudio's ns-train would print a traceback and exit 0).
 
-Importing this module changes nothing: :func:`install_hooks` installs all three, and our DataParser calls it when it is
+Importing this module changes nothing: :func:`install_hooks` installs them all, and our DataParser calls it when it is
 constructed, i.e. only in a process that works on an sc4dgs run (``ns-train sc4dgs``, ``ns-eval``/``ns-viewer``/
 ``ns-render`` on one), never in one that only discovers the plugin (``ns-train nerfacto``).
 """
@@ -25,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sc4dgs_ns.errors import install_excepthook
+from sc4dgs_ns.errors import install_excepthook, install_interrupt_handler
 
 
 def checkpoint_safe_globals() -> list[tuple[object, str]]:
@@ -60,8 +61,9 @@ def use_bundled_ffmpeg() -> None:
 
 
 def install_hooks() -> None:
-    """The process-wide changes an sc4dgs run needs: one-line input errors, nerfstudio checkpoints under
-    ``torch.load``'s weights-only default, an ``ffmpeg`` for ``ns-render``. Idempotent."""
+    """The process-wide changes an sc4dgs run needs: one-line input errors and Ctrl-C, nerfstudio checkpoints
+    under ``torch.load``'s weights-only default, an ``ffmpeg`` for ``ns-render``. Idempotent."""
     install_excepthook()
+    install_interrupt_handler()
     register_checkpoint_safe_globals()
     use_bundled_ffmpeg()

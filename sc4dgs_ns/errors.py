@@ -26,6 +26,24 @@ def _excepthook(
     _previous(exc_type, exc, tb)
 
 
+def _interrupt_handler(signum: int, frame: object) -> None:
+    print("interrupted", file=sys.stderr, flush=True)
+    raise SystemExit(INTERRUPTED_EXIT_STATUS)
+
+
+def install_interrupt_handler() -> None:
+    """Make Ctrl-C print ``interrupted`` and exit with status 130 in processes whose main we do not own (ns-train
+    catches ``KeyboardInterrupt`` itself, prints its traceback and exits 0). It raises ``SystemExit`` instead,
+    which ``except KeyboardInterrupt`` lets through while ``finally`` blocks (our writers' clean-up, nerfstudio's
+    profiler flush) still run. Installed from the main thread only, and only over Python's default handler."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt_handler)
+
+
 def install_excepthook() -> None:
     """Make an uncaught :class:`InputError` or Ctrl-C print one line (used for ns-train & co., whose main we do not
     own). The process still exits with status 1, as for any uncaught exception.

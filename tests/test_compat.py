@@ -130,10 +130,10 @@ def test_registration_is_idempotent_and_not_blanket(clean_safe_globals):
 def test_import_changes_nothing_and_loads_nothing_heavy():
     """Importing compat (the DataParser does) neither installs a hook nor loads nerfstudio & co.; install_hooks does."""
     code = (
-        "import json, os, sys, torch\n"
+        "import json, os, signal, sys, torch\n"
         "def state():\n"
         "    return [f'{sys.excepthook.__module__}.{sys.excepthook.__qualname__}', os.environ['PATH'],\n"
-        "            len(torch.serialization.get_safe_globals())]\n"
+        "            len(torch.serialization.get_safe_globals()), signal.getsignal(signal.SIGINT).__qualname__]\n"
         "before = state()\n"
         "from sc4dgs_ns.compat import install_hooks\n"
         "imported = state()\n"
@@ -146,6 +146,7 @@ def test_import_changes_nothing_and_loads_nothing_heavy():
     assert imported == before and heavy == []
     assert installed[0] == "sc4dgs_ns.errors._excepthook"
     assert installed[2] == before[2] + len(checkpoint_safe_globals())
+    assert before[3] == "default_int_handler" and installed[3] == "_interrupt_handler"
 
 
 def test_bundled_ffmpeg_used_when_none_on_path(monkeypatch):

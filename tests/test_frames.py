@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from sc4dgs_ns.errors import InputError
-from sc4dgs_ns.frames import default_output_dir, load_frames
+from sc4dgs_ns.frames import VideoOptions, decode_video, default_output_dir, load_frames, select_frame_indices
 from sc4dgs_ns.geometry import normalised_times
 
 W, H, N = 32, 24, 5
@@ -410,3 +410,130 @@ def test_masks_with_wrong_extension_are_named(tmp_path: Path) -> None:
     write_pngs(tmp_path / "masks", make_rgb(), ext=".jpg")
     with pytest.raises(InputError, match=r"masks/00000\.jpg: masks must be PNG"):
         load_frames(tmp_path)
+
+
+# --- video decoding options ---------------------------------------------------------------------------------------
+
+
+def numbered_rgb(n: int, width: int = 64, height: int = 48) -> np.ndarray:
+    """Frames whose grey level tells their index (8 levels apart: lossy codecs keep them apart)."""
+    return np.repeat((np.arange(n, dtype=np.uint8) * 8)[:, None, None, None], 3, -1) * np.ones(
+        (1, height, width, 1), dtype=np.uint8)  # [N, H, W, 3]
+
+
+def write_video_fps(path: Path, rgb: np.ndarray, fps: float, fourcc: str = "mp4v") -> None:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (rgb.shape[2], rgb.shape[1]))
+    assert writer.isOpened()
+    for img in rgb:
+        writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    writer.release()
+
+
+def decoded_indices(frames) -> np.ndarray:
+    return np.rint(frames.rgb.reshape(len(frames), -1).mean(1) / 8).astype(int)
+
+
+def test_select_frame_indices():
+    np.testing.assert_array_equal(select_frame_indices(10, 30, 0, 0), np.arange(10))
+    np.testing.assert_array_equal(select_frame_indices(30, 30, 10, 0), np.arange(0, 30, 3))
+    np.testing.assert_array_equal(select_frame_indices(30, 30, 60, 0), np.arange(30))  # no upsampling
+    np.testing.assert_array_equal(select_frame_indices(30, 0, 10, 0), np.arange(30))  # unknown rate: all
+    np.testing.assert_array_equal(select_frame_indices(30, 30, 0, 4), [0, 10, 19, 29])  # first and last kept
+    np.testing.assert_array_equal(select_frame_indices(30, 30, 10, 4), [0, 9, 18, 27])
+    at_2997 = select_frame_indices(300, 29.97, 10, 0)
+    assert len(at_2997) == 100 and np.all(np.diff(at_2997) >= 2) and np.all(np.diff(at_2997) <= 3)
+
+
+def test_video_target_fps_and_max_frames(tmp_path: Path) -> None:
+    video = tmp_path / "clip.mp4"
+    write_video_fps(video, numbered_rgb(30), fps=30)
+    frames = load_frames(video, video=VideoOptions(target_fps=10))
+    np.testing.assert_array_equal(decoded_indices(frames), np.arange(0, 30, 3))
+    assert frames.names == [f"{i:05d}" for i in range(0, 30, 3)]  # named after their index in the video
+    np.testing.assert_allclose(frames.times, np.arange(0, 30, 3) / 27, atol=1e-6)
+    frames = load_frames(video, video=VideoOptions(max_frames=4))  # another setting: decoded again
+    np.testing.assert_array_equal(decoded_indices(frames), [0, 10, 19, 29])
+    np.testing.assert_allclose(frames.times, np.array([0, 10, 19, 29]) / 29, atol=1e-6)
+    source = json.loads((tmp_path / "sc4dgs" / "frames" / "source.json").read_text())
+    assert source["max_frames"] == 4 and source["decoded"]["source_frames"] == 30
+    assert source["decoded"]["fps"] == pytest.approx(30)
+    assert len(list((tmp_path / "sc4dgs" / "frames").glob("*.png"))) == 4  # the old selection replaced
+    written = [p.stat().st_mtime_ns for p in frames.image_paths]
+    assert [p.stat().st_mtime_ns for p in load_frames(video, video=VideoOptions(max_frames=4)).image_paths] == written
+
+
+def test_video_resized_to_the_long_side_and_given_masks_follow(tmp_path: Path) -> None:
+    video = tmp_path / "clip.avi"
+    rgb = smooth_rgb(6, width=200, height=100)
+    write_video(video, rgb, "MJPG")
+    masks = np.zeros((6, 100, 200), dtype=bool)  # one per video frame, at the video's size
+    masks[:, 20:40, 50:90] = True
+    write_masks(tmp_path / "masks", masks)
+    frames = load_frames(video, video=VideoOptions(max_long_side_px=64, max_frames=3))
+    assert (frames.width, frames.height) == (64, 32)
+    expected = cv2.resize(cv2.cvtColor(rgb[0], cv2.COLOR_RGB2BGR), (64, 32), interpolation=cv2.INTER_AREA)
+    assert np.abs(frames.rgb[0].astype(int) - expected[..., ::-1]).mean() < 8
+    assert frames.masks.shape == (3, 32, 64)
+    box = np.zeros((32, 64), dtype=bool)
+    box[6:13, 16:29] = True  # rows 20-40 -> 6.4-12.8, columns 50-90 -> 16-28.8: any covered pixel is moving
+    np.testing.assert_array_equal(frames.masks[1], box)
+    assert [p.name for p in frames.mask_paths] == ["00000.png", "00002.png", "00005.png"]  # the kept frames' masks
+    unresized = load_frames(video, cache_dir=tmp_path / "full", video=VideoOptions(max_long_side_px=0))
+    assert (unresized.width, unresized.height) == (200, 100) and len(unresized) == 6
+    images = tmp_path / "big"
+    write_pngs(images / "images", make_rgb(3, 200, 100))
+    assert load_frames(images, video=VideoOptions(max_long_side_px=64)).width == 200  # image folders as given
+
+
+def test_video_rotation_flag_is_applied(tmp_path: Path) -> None:
+    import subprocess
+
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    landscape = tmp_path / "landscape.mp4"
+    rgb = np.zeros((4, 48, 64, 3), dtype=np.uint8)
+    rgb[:, :10, :20] = 255  # a white block in the top-left corner
+    write_video_fps(landscape, rgb, fps=10)
+    (tmp_path / "phone").mkdir()
+    portrait = tmp_path / "phone" / "clip.mp4"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-display_rotation", "90", "-i",
+                    str(landscape), "-c", "copy", str(portrait)], check=True)  # the flag a phone held upright sets
+    frames = load_frames(portrait)
+    assert (frames.width, frames.height) == (48, 64)
+    expected = np.rot90(rgb[0], k=1)  # 90 degrees counter-clockwise: the block goes to the bottom-left corner
+    assert np.abs(frames.rgb[0].astype(int) - expected).mean() < 8
+    source = json.loads((tmp_path / "phone" / "sc4dgs" / "frames" / "source.json").read_text())
+    assert source["decoded"]["rotation_deg"] in (90, 270)
+
+
+def test_decoding_holds_only_the_kept_frames(tmp_path: Path) -> None:
+    import tracemalloc
+
+    video = tmp_path / "clip.avi"
+    write_video(video, smooth_rgb(60, width=320, height=240), "MJPG")
+    tracemalloc.start()
+    decoded = decode_video(video, VideoOptions(max_frames=3, max_long_side_px=0))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    frame_bytes = 320 * 240 * 3
+    assert len(decoded.rgb) == 3 and decoded.source_frames == 60
+    assert peak < 12 * frame_bytes  # the whole clip would be 60 frames
+
+
+def test_bad_video_options_are_named(tmp_path: Path) -> None:
+    write_video(tmp_path / "clip.avi", smooth_rgb(), "MJPG")
+    with pytest.raises(InputError, match=r"--max-frames 2: must be 0"):
+        load_frames(tmp_path, video=VideoOptions(max_frames=2))
+    with pytest.raises(InputError, match=r"--target-fps -1"):
+        load_frames(tmp_path, video=VideoOptions(target_fps=-1))
+    with pytest.raises(InputError, match=r"--max-long-side-px 8"):
+        load_frames(tmp_path, video=VideoOptions(max_long_side_px=8))
+
+
+def test_video_masks_one_per_decoded_frame(tmp_path: Path) -> None:
+    write_video_fps(tmp_path / "clip.mp4", numbered_rgb(12), fps=12)
+    write_masks(tmp_path / "masks", make_masks(4, 64, 48))  # one per kept frame
+    frames = load_frames(tmp_path, video=VideoOptions(max_frames=4))
+    np.testing.assert_array_equal(frames.masks, make_masks(4, 64, 48))
+    write_masks(tmp_path / "masks", make_masks(5, 64, 48))
+    with pytest.raises(InputError, match=r"5 masks for 12 video frames, 4 decoded"):
+        load_frames(tmp_path, video=VideoOptions(max_frames=4))

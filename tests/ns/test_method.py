@@ -131,3 +131,35 @@ def test_bad_data_is_one_line_and_non_zero(tmp_path):
     assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "--data" in errors[0] and "missing" in errors[0], result.stderr[-2000:]
+
+
+def test_ctrl_c_in_ns_train_is_one_line_and_status_130(tiny_scene, tmp_path):
+    """Ctrl-C while ns-train trains: ``interrupted`` and exit status 130, as our own CLIs (nerfstudio alone prints
+    its traceback and exits 0)."""
+    import signal
+    import threading
+    import time
+
+    cmd = [str(BIN / "ns-train"), "sc4dgs-cpu-smoke", "--data", str(tiny_scene), "--output-dir", str(tmp_path),
+           "--max-num-iterations", "100000", "--vis", "tensorboard", "sc4dgs-data", "--use-reference-cameras",
+           "True", "--output-dir", str(tmp_path / "calib"), "--min-seed-points", "200"]
+    process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    out: list[str] = []
+    reader = threading.Thread(target=lambda: out.extend(process.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 240
+        while not any("Step (% Done)" in line or "train images" in line for line in list(out)):
+            assert process.poll() is None and time.monotonic() < deadline, "".join(out)[-3000:]
+            time.sleep(0.2)
+        time.sleep(1.0)
+        process.send_signal(signal.SIGINT)
+        stderr = process.stderr.read()
+        status = process.wait(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    reader.join(timeout=10)
+    assert status == 130, stderr[-3000:]
+    assert "interrupted" in stderr.splitlines()
+    assert "Traceback" not in stderr and "Traceback" not in "".join(out)
