@@ -393,6 +393,10 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Path, options: VideoOpti
         decoded = decode_video(video, options, progress)
         _write_frames_dir(frames_dir, decoded.rgb, [f"{i:05d}" for i in decoded.indices], manifest,
                           decoded=decoded.summary())
+        if progress:
+            from rich.console import Console
+
+            Console().print(f"[bold]frames[/bold]: {decoded.describe()}, in {frames_dir}")
     summary = json.loads((frames_dir / "source.json").read_text())["decoded"]
     indices = np.asarray(summary["indices"], dtype=np.int64)  # [N] frame index in the video
     paths = [frames_dir / f"{i:05d}.png" for i in indices]
@@ -475,6 +479,16 @@ class DecodedVideo:
     def summary(self) -> dict:
         return {"indices": [int(i) for i in self.indices], "source_frames": self.source_frames, "fps": self.fps,
                 "source_size": list(self.source_size), "rotation_deg": self.rotation_deg}
+
+    def describe(self) -> str:
+        """One line: what was decoded from what (``--max-frames``, ``--target-fps``, ``--max-long-side-px``)."""
+        height, width = self.rgb[0].shape[:2]
+        rate = f" at {self.fps:.4g} fps" if self.fps > 0 else ""
+        rotated = f", rotated {self.rotation_deg} deg (the video's flag)" if self.rotation_deg else ""
+        size = f"{width}x{height}"
+        if (width, height) != self.source_size:
+            size = f"{self.source_size[0]}x{self.source_size[1]} resized to {size}"
+        return f"{len(self.rgb)} of {self.source_frames} video frames{rate}{rotated}, {size}"
 
 
 def select_frame_indices(num_frames: int, fps: float, target_fps: float, max_frames: int) -> np.ndarray:

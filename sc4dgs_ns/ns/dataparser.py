@@ -229,6 +229,10 @@ class Sc4dgsDataParser(DataParser):
         output_dir = Path(self.config.output_dir) if self.config.output_dir is not None else default_output_dir(data)
         frames = load_frames(data, cache_dir=output_dir, video=self.video_options())  # the frames' masks
         scene = _from_colmap(ref, frames) if ref.is_dir() else _from_transforms(ref, _ply_file_path(ref))
+        by_name = dict(zip(frames.names, frames.image_paths))
+        names = [Path(p).stem for p in scene.image_paths]
+        if all(n in by_name for n in names):  # the files training reads as we do (8-bit copies of 16-bit frames)
+            scene.image_paths = [by_name[n] for n in names]
         scene.mask_paths = motion_mask_files(scene.image_paths, frames.mask_paths, frames.names, output_dir)
         return scene
 

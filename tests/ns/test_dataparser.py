@@ -59,10 +59,83 @@ def test_random_seed_points_lie_in_front_of_the_cameras(tiny_scene):
     assert torch.equal(again.metadata["points3D_xyz"], xyz)  # seeded
 
 
-def test_metadata_holds_the_seed_points_only(tiny_scene):
+def _dataset_masks(outputs) -> list[np.ndarray]:
+    """The motion mask ``[H, W]`` bool in each image's batch, as the sc4dgs datamanager gives it to the model."""
+    from sc4dgs_ns.ns.datamanager import Sc4dgsDataset
+
+    dataset = Sc4dgsDataset(outputs)
+    batches = [dataset.get_data(i, image_type="uint8") for i in range(len(dataset))]
+    assert all(b["motion_mask"].shape == (*b["image"].shape[:2], 1) for b in batches)
+    return [b["motion_mask"][..., 0].numpy() for b in batches]
+
+
+def _read_masks(paths: list[Path]) -> list[np.ndarray]:
+    from sc4dgs_ns.frames import read_mask
+
+    return [read_mask(p) for p in paths]
+
+
+def test_metadata_holds_the_seed_points_and_the_motion_masks(tiny_scene):
     train = _outputs(tiny_scene, "train")
-    assert set(train.metadata) == {"points3D_xyz", "points3D_rgb"}  # what splatfacto reads
+    assert set(train.metadata) == {"points3D_xyz", "points3D_rgb", "motion_mask_filenames"}
     assert train.mask_filenames is None  # the scene's motion masks are not nerfstudio loss masks
+    files = train.metadata["motion_mask_filenames"]
+    assert files == [tiny_scene / "masks" / p.name for p in train.image_filenames]
+    masks = _dataset_masks(train)
+    assert all(np.array_equal(m, r) for m, r in zip(masks, _read_masks(files)))
+    assert all(0 < m.mean() < 0.5 for m in masks)  # the moving ellipsoid, not an empty or full mask
+
+
+def test_no_masks_no_motion_mask_key(tiny_scene, tmp_path):
+    import shutil
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene, scene, ignore=shutil.ignore_patterns("masks"))
+    train = _outputs(scene, "train")
+    assert set(train.metadata) == {"points3D_xyz", "points3D_rgb"}
+    from sc4dgs_ns.ns.datamanager import Sc4dgsDataset
+
+    assert "motion_mask" not in Sc4dgsDataset(train).get_data(0)
+
+
+def test_converted_frames_keep_their_masks(tiny_scene, tmp_path):
+    """16-bit frames are read through 8-bit copies in <output>/frames/: their masks still reach training."""
+    import shutil
+
+    import cv2
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene, scene)
+    for path in sorted((scene / "images").glob("*.png")):
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE).astype(np.uint16) * 257
+        cv2.imwrite(str(path), grey)  # 16-bit grey PNG
+    train = _outputs(scene, "train", output_dir=tmp_path / "out")
+    assert all(p.parent == tmp_path / "out" / "frames" for p in train.image_filenames)
+    assert train.metadata["motion_mask_filenames"] == [scene / "masks" / p.name for p in train.image_filenames]
+
+
+def test_calibration_masks_folder_is_used_when_the_scene_has_none(tiny_scene, tmp_path):
+    """Masks the calibration wrote into <output>/masks/ (estimated ones) reach training, unless calibration.json
+    says it used none."""
+    import json
+    import shutil
+
+    from sc4dgs_ns.ns.dataparser import motion_mask_files
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene, scene, ignore=shutil.ignore_patterns("masks"))
+    output = tmp_path / "out"
+    shutil.copytree(tiny_scene / "masks", output / "masks")
+    images = sorted((scene / "images").glob("*.png"))
+    assert motion_mask_files(images, None, [], output) == [output / "masks" / p.name for p in images]
+    (output / "calibration.json").write_text(json.dumps({"masks": {"source": "none", "dir": "masks"}}))
+    assert motion_mask_files(images, None, [], output) is None
+    (output / "calibration.json").write_text(json.dumps({"masks": {"source": "estimated", "dir": "masks"}}))
+    assert motion_mask_files(images, None, [], output) == [output / "masks" / p.name for p in images]
+    (output / "masks" / images[3].name).unlink()
+    assert motion_mask_files(images, None, [], output) is None  # every frame needs one
+    train = _outputs(scene, "train", output_dir=output)
+    assert "motion_mask_filenames" not in train.metadata
 
 
 def test_missing_data_is_an_input_error(tmp_path):
@@ -104,3 +177,34 @@ def test_colmap_reference_cameras_match_the_transforms(calib_scene):
     assert [p.name for p in colmap.image_filenames] == [p.name for p in base.image_filenames]
     assert torch.allclose(colmap.cameras.camera_to_worlds, base.cameras.camera_to_worlds, atol=1e-3)
     assert torch.allclose(colmap.cameras.fx, base.cameras.fx, rtol=1e-4)
+
+
+def test_video_input_is_decoded_calibrated_and_keeps_its_masks(calib_scene, tmp_path):
+    """A video with one mask per video frame, decoded at 12 of its 16 frames: the calibration and the training
+    see the kept frames, each with the mask of its own video frame."""
+    import shutil
+
+    import cv2
+
+    from sc4dgs_ns.frames import read_mask
+
+    images = sorted((calib_scene / "images").glob("*.png"), key=lambda p: p.name)
+    video = tmp_path / "phone" / "clip.avi"
+    video.parent.mkdir()
+    first = cv2.imread(str(images[0]))
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (first.shape[1], first.shape[0]))
+    for path in images:
+        writer.write(cv2.imread(str(path)))
+    writer.release()
+    shutil.copytree(calib_scene / "masks", video.parent / "masks")
+    config = Sc4dgsDataParserConfig(data=video, min_seed_points=0, max_frames=12)
+    parser = config.setup()
+    train, val = parser.get_dataparser_outputs("train"), parser.get_dataparser_outputs("val")
+    kept = np.rint(np.linspace(0, 15, 12)).astype(int)  # evenly over the clip
+    assert [p.stem for p in train.image_filenames] == [f"{i:05d}" for i in kept[0::2]]
+    assert all(p.parent == video.parent / "sc4dgs" / "frames" for p in train.image_filenames)
+    np.testing.assert_allclose(val.cameras.times.squeeze(-1).numpy(), kept[1::2] / 15, atol=1e-6)
+    given = sorted((video.parent / "masks").glob("*.png"), key=lambda p: p.name)
+    assert val.metadata["motion_mask_filenames"] == [given[i] for i in kept[1::2]]
+    for mask, index in zip(_dataset_masks(val), kept[1::2]):
+        np.testing.assert_array_equal(mask, read_mask(given[index]))
