@@ -26,6 +26,8 @@ PRESETS_READMES = (ROOT / "configs" / "README.md", ROOT / "sc4dgs_ns" / "configs
 READMES = [ROOT / "README.md", *(p for p in PRESETS_READMES if p.is_file())]
 """The README and the presets' one (in configs/, or beside the preset files in sc4dgs_ns/configs/)."""
 SCENE_PLACEHOLDERS = ("my_scene/", "scene/", "tiny_scene/")
+VIDEO_PLACEHOLDER = "clip.mp4"
+"""A phone video: the README's scene rendered as an mp4 (no masks), in a folder of its own."""
 RUN_PLACEHOLDER = "outputs/.../config.yml"
 NOT_RUN = {
     ("make", "example"): "installs .venv and runs the example: what CI's fresh clone does (.ci/)",
@@ -46,13 +48,33 @@ def _env() -> dict:
     return dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", MPLBACKEND="Agg")
 
 
-def _substitute(argv: list[str], scene: Path, run_config: str) -> list[str]:
+def _substitute(argv: list[str], scene: Path, video: Path, run_config: str) -> list[str]:
     out = []
     for token in argv:
         if token in SCENE_PLACEHOLDERS:
             token = f"{scene}/"
+        elif token == VIDEO_PLACEHOLDER:
+            token = str(video)
         out.append(token.replace(RUN_PLACEHOLDER, run_config))
     return out
+
+
+def _experiment(argv: list[str]) -> str:
+    """nerfstudio's experiment name of an ns-train command: its --data folder's name (a video's folder)."""
+    data = Path(argv[argv.index("--data") + 1])
+    return (data.parent if data.suffix else data).name
+
+
+def _write_video(frames_dir: Path, video: Path, fps: float = 12.0) -> None:
+    import cv2
+
+    paths = sorted(frames_dir.glob("*.png"))
+    first = cv2.imread(str(paths[0]))
+    video.parent.mkdir(parents=True)
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), fps, (first.shape[1], first.shape[0]))
+    for path in paths:
+        writer.write(cv2.imread(str(path)))
+    writer.release()
 
 
 def test_readme_commands_are_all_covered():
@@ -74,15 +96,18 @@ def test_readme_has_no_rejected_spelling():
 def test_readme_commands_run(small_orbit, tmp_path):
     scene = tmp_path / "scene"
     shutil.copytree(small_orbit, scene)
+    video = tmp_path / "phone" / VIDEO_PLACEHOLDER
+    _write_video(small_orbit / "images", video)
     commands = [c for c in _commands() if tuple(c) not in NOT_RUN]
     first_train = next(i for i, c in enumerate(commands) if c[0] == "ns-train")
-    run_config = f"outputs/scene/{commands[first_train][1]}/readme{first_train}/config.yml"
+    first_argv = _substitute(commands[first_train], scene, video, "")
+    run_config = f"outputs/{_experiment(first_argv)}/{first_argv[1]}/readme{first_train}/config.yml"
     batch, expected_runs, viewer = [], {}, None
     for i, argv in enumerate(commands):
-        argv = _substitute(argv, scene, run_config)
+        argv = _substitute(argv, scene, video, run_config)
         if argv[0] == "ns-train":
             argv = [*argv[:2], *FEW_STEPS, "--timestamp", f"readme{i}", *argv[2:]]
-            expected_runs[f"outputs/scene/{argv[1]}/readme{i}/config.yml"] = commands[i]
+            expected_runs[f"outputs/{_experiment(argv)}/{argv[1]}/readme{i}/config.yml"] = commands[i]
         if argv[0] == "ns-viewer":  # runs until stopped: started on its own below
             viewer = argv
             continue

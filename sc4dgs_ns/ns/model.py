@@ -19,7 +19,7 @@ from torch.nn import Parameter
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
 from sc4dgs_ns.compat import install_hooks
-from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c
+from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, project_points
 from sc4dgs_ns.model.deformation import DeformationConfig, DeformationField, deform_gaussians
 
 GAUSSIAN_KEYS = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
@@ -45,6 +45,10 @@ class Sc4dgsModelConfig(SplatfactoModelConfig):
     log-scale offsets of each Gaussian, summed, averaged over the Gaussians. It asks for the smallest
     deformation that explains the frames. Without it, offsets that leave the images unchanged (a Gaussian sliding
     along its camera ray, which a rotating camera cannot see) drift without bound and the run diverges."""
+    moving_deformation_l2_factor: float = 1.0
+    """Scale of ``deformation_l2`` for the Gaussians drawn inside the training frame's motion mask (their deformed
+    centre projects into it): below 1 lets the moving object's Gaussians move more freely than the static scene's,
+    which the full weight keeps still. 1 treats every Gaussian alike; frames without a mask are not affected."""
     guard_nonfinite_gradients: bool = True
     """Zero non-finite gradients where they enter the deformation MLP: the MLP is shared by every Gaussian, so one
     NaN from a degenerate Gaussian in the rasterizer's backward would otherwise poison all of them in one step."""
@@ -91,6 +95,7 @@ class Sc4dgsModel(SplatfactoModel):
 
         self.deformation = DeformationField(self.config.deformation)
         self._last_offsets = None  # the deformation offsets of the last training forward
+        self._last_pixels = None  # where that forward drew each Gaussian: (uv [N, 2], depth [N], height, width)
         # The training step, saved with the checkpoint so that a reloaded model renders as it did when saved
         # (splatfacto assumes a fully trained model, step 30000, on load).
         self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long, device=self.means.device))
@@ -139,9 +144,30 @@ class Sc4dgsModel(SplatfactoModel):
         loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
         offsets = getattr(self, "_last_offsets", None)
         if self.training and offsets is not None and self.config.deformation_l2_weight > 0:
-            loss_dict["deformation_l2"] = self.config.deformation_l2_weight * sum(
-                (offset.float() ** 2).sum(-1).mean() for offset in offsets)
+            per_gaussian = sum((offset.float() ** 2).sum(-1) for offset in offsets)  # [N]
+            weights = self._moving_weights(batch)
+            if weights is not None:
+                per_gaussian = per_gaussian * weights
+            loss_dict["deformation_l2"] = self.config.deformation_l2_weight * per_gaussian.mean()
         return loss_dict
+
+    def _moving_weights(self, batch: Dict[str, torch.Tensor]) -> Union[torch.Tensor, None]:
+        """``moving_deformation_l2_factor`` for the Gaussians the last training forward drew inside the batch's
+        motion mask, 1 for the others ``[N]``; None when it does not apply (factor 1, no mask)."""
+        from sc4dgs_ns.ns.datamanager import MOTION_MASK
+
+        pixels = getattr(self, "_last_pixels", None)
+        if pixels is None or MOTION_MASK not in batch:
+            return None
+        uv, depth, height, width = pixels
+        moving = batch[MOTION_MASK].to(uv.device)[..., 0]  # [h, w] bool, possibly at another resolution
+        column = torch.floor(uv[:, 0] * moving.shape[1] / width).long()  # [N] (pixel centres at +0.5)
+        row = torch.floor(uv[:, 1] * moving.shape[0] / height).long()
+        inside = (depth > 0) & (column >= 0) & (column < moving.shape[1]) & (row >= 0) & (row < moving.shape[0])
+        drawn_moving = torch.zeros_like(inside)
+        drawn_moving[inside] = moving[row[inside], column[inside]]
+        factor = self.config.moving_deformation_l2_factor
+        return torch.where(drawn_moving, torch.full_like(uv[:, 0], factor), torch.ones_like(uv[:, 0]))
 
     def get_image_metrics_and_images(self, outputs: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor]
                                      ) -> Tuple[Dict[str, float], Dict[str, torch.Tensor]]:
@@ -204,6 +230,10 @@ class Sc4dgsModel(SplatfactoModel):
 
         bottom = c2w.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(c2w.shape[0], 1, 4)
         viewmats = opengl_c2w_to_opencv_w2c(torch.cat([c2w[:, :3, :4], bottom], dim=1))  # [1, 4, 4]
+        self._last_pixels = None
+        if self._last_offsets is not None and self.config.moving_deformation_l2_factor != 1.0:
+            uv, depth = project_points(gaussians["means"].detach(), viewmats[0].detach(), K[0])  # [N, 2], [N]
+            self._last_pixels = (uv, depth, H, W)
         render_mode = "RGB+ED" if self.config.output_depth_during_training or not self.training else "RGB"
         colors = torch.cat((gaussians["features_dc"][:, None, :], gaussians["features_rest"]), dim=1)
         if self.config.sh_degree > 0:

@@ -92,6 +92,9 @@ def test_output_that_is_a_file_is_refused(scene, tmp_path):
     (["--config.solver.final-iterations", "-1"], "--config.solver.final-iterations -1: must be >= 1"),
     (["--config.solver.focal-factors"], "--config.solver.focal-factors (): give at least one factor"),
     (["--config.spe.points-per-frame", "0"], "points-per-frame"),
+    (["--max-frames", "2"], "--max-frames 2: must be 0 (every frame) or >= 3"),
+    (["--target-fps", "-5"], "--target-fps -5.0: must be 0"),
+    (["--max-long-side-px", "4"], "--max-long-side-px 4: must be 0 (no resize) or >= 16"),
 ])
 def test_bad_settings_refused_before_spe(scene, args, option):
     line = _one_error_line(_calibrate("--data", str(scene), *args))

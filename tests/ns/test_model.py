@@ -261,3 +261,37 @@ def test_eval_metrics_on_the_static_part_when_the_frame_has_a_motion_mask():
     assert metrics["ssim_static"] > metrics["ssim"]
     plain, _ = model.get_image_metrics_and_images(outputs, {"image": gt})
     assert "psnr_static" not in plain and plain["psnr"] == pytest.approx(metrics["psnr"])
+
+
+def test_deformation_l2_weighted_down_for_gaussians_drawn_inside_the_motion_mask():
+    from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, project_points
+
+    model = _model(deformation_warmup_steps=0, moving_deformation_l2_factor=0.1)
+    _perturb_mlp(model)
+    target = torch.full((HEIGHT, WIDTH, 3), 0.5)
+    left = torch.zeros(HEIGHT, WIDTH, 1, dtype=torch.bool)
+    left[:, : WIDTH // 2] = True
+
+    def l2(mask):
+        outputs = _train_step(model, step=1, time=0.5)
+        batch = {"image": target} if mask is None else {"image": target, "motion_mask": mask}
+        return float(model.get_loss_dict(outputs, batch)["deformation_l2"].detach())
+
+    unmasked = l2(None)
+    assert l2(torch.zeros_like(left)) == pytest.approx(unmasked, rel=1e-6)
+    assert l2(torch.ones_like(left)) == pytest.approx(0.1 * unmasked, rel=1e-5)  # every Gaussian is in view
+    half = l2(left)
+    offsets = sum((o.detach() ** 2).sum(-1) for o in model._last_offsets)  # [N]
+    c2w = torch.cat([_camera(0.5).camera_to_worlds[0], torch.tensor([[0.0, 0.0, 0.0, 1.0]])])
+    uv, _ = project_points(model.deformed_gaussians(0.5)["means"], opengl_c2w_to_opencv_w2c(c2w),
+                           _camera(0.5).get_intrinsics_matrices()[0])
+    on_left = uv[:, 0] < WIDTH / 2  # the deformed centres drawn in the masked half
+    assert 0 < on_left.float().mean() < 1
+    expected = 0.01 * (torch.where(on_left, 0.1, 1.0) * offsets).mean()
+    assert half == pytest.approx(float(expected), rel=1e-5)
+    static_model = _model(deformation_warmup_steps=0)  # factor 1: the mask changes nothing
+    _perturb_mlp(static_model)
+    outputs = _train_step(static_model, step=1, time=0.5)
+    plain = static_model.get_loss_dict(outputs, {"image": target})["deformation_l2"]
+    assert torch.equal(static_model.get_loss_dict(outputs, {"image": target, "motion_mask": left})["deformation_l2"],
+                       plain)

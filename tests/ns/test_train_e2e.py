@@ -79,9 +79,10 @@ def test_training_loss_falls(runs):
 def test_eval_writes_metrics_and_deformation_beats_static(runs):
     dynamic, static = runs["dynamic"][1], runs["static"][1]
     for results in (dynamic, static):
-        assert {"psnr", "ssim", "lpips"} <= set(results)
-        assert 0 < results["ssim"] <= 1 and 0 <= results["lpips"] <= 1
-    print(f"held-out PSNR dynamic {dynamic['psnr']:.2f} dB vs static {static['psnr']:.2f} dB")
+        assert {"psnr", "ssim", "lpips", "psnr_static", "ssim_static"} <= set(results)  # the scene has masks/
+        assert 0 < results["ssim"] <= 1 and 0 <= results["lpips"] <= 1 and 0 < results["ssim_static"] <= 1
+    print(f"held-out PSNR dynamic {dynamic['psnr']:.2f} dB (static part {dynamic['psnr_static']:.2f} dB) vs "
+          f"static model {static['psnr']:.2f} dB (static part {static['psnr_static']:.2f} dB)")
     assert dynamic["psnr"] > static["psnr"]
 
 
