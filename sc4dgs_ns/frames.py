@@ -29,8 +29,8 @@ Bad input raises :class:`~sc4dgs_ns.errors.InputError` naming the file.
 from __future__ import annotations
 
 import json
-import re
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -306,14 +306,20 @@ def _check_count(paths: list[Path], source: Path) -> None:
         raise InputError(f"{source}: only {len(paths)} frame(s); at least {MIN_FRAMES} are needed")
 
 
-def _stack_masks(paths: list[Path], height: int, width: int, resize: bool = False) -> np.ndarray:
-    """Masks ``[N, H, W]`` bool of ``paths``; with ``resize``, masks of another size are fitted (a resized video)."""
+def _stack_masks(paths: list[Path], height: int, width: int,
+                 source_size: Optional[tuple[int, int]] = None) -> np.ndarray:
+    """Masks ``[N, H, W]`` bool of ``paths``, at the frames' size or, for a resized video, at its ``source_size``
+    (width, height; then fitted with :func:`fit_mask`)."""
     masks = np.empty((len(paths), height, width), dtype=bool)  # [N, H, W]
     for i, path in enumerate(paths):
-        mask = read_frame_mask(path, height, width) if resize else read_mask(path)
+        mask = read_mask(path)
+        if source_size is not None and mask.shape == (source_size[1], source_size[0]):
+            mask = fit_mask(mask, height, width)
         if mask.shape != (height, width):
+            also = "" if source_size is None or tuple(source_size) == (width, height) else \
+                f" or the video ({source_size[0]}x{source_size[1]})"
             raise InputError(f"{path}: mask size {mask.shape[1]}x{mask.shape[0]} does not match the frames "
-                             f"({width}x{height})")
+                             f"({width}x{height}){also}")
         masks[i] = mask
     return masks
 
@@ -389,7 +395,8 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Path, options: VideoOpti
     manifest = {"video": str(video.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
                 "max_frames": options.max_frames, "target_fps": float(options.target_fps),
                 "max_long_side_px": options.max_long_side_px}
-    if not _cache_manifest_matches(frames_dir / "source.json", manifest):
+    summary = _decoded_summary(frames_dir / "source.json")
+    if summary is None or not _cache_manifest_matches(frames_dir / "source.json", manifest):
         decoded = decode_video(video, options, progress)
         _write_frames_dir(frames_dir, decoded.rgb, [f"{i:05d}" for i in decoded.indices], manifest,
                           decoded=decoded.summary())
@@ -397,16 +404,29 @@ def _load_video(video: Path, mask_dir: Path, cache_dir: Path, options: VideoOpti
             from rich.console import Console
 
             Console().print(f"[bold]frames[/bold]: {decoded.describe()}, in {frames_dir}")
-    summary = json.loads((frames_dir / "source.json").read_text())["decoded"]
+        summary = decoded.summary()
     indices = np.asarray(summary["indices"], dtype=np.int64)  # [N] frame index in the video
     paths = [frames_dir / f"{i:05d}.png" for i in indices]
     _check_count(paths, video)
     rgb, _ = _stack_images(paths)  # our own 8-bit RGB PNGs
     mask_paths = _video_mask_files(mask_dir, indices, int(summary["source_frames"]))
-    masks = None if mask_paths is None else _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2], resize=True)
+    masks = None if mask_paths is None else _stack_masks(mask_paths, rgb.shape[1], rgb.shape[2],
+                                                         source_size=tuple(summary["source_size"]))
     return Frames(rgb=rgb, masks=masks, times=_index_times(indices), names=[p.stem for p in paths],
                   image_paths=paths, source=video, reference_cameras=_reference_cameras(video.parent),
                   mask_paths=mask_paths)
+
+
+def _decoded_summary(manifest_path: Path) -> Optional[dict]:
+    """What the decoding of a video wrote into its ``source.json`` (:meth:`DecodedVideo.summary`); None when the
+    file is absent, unreadable or not a video's."""
+    try:
+        summary = json.loads(manifest_path.read_text())["decoded"]
+        valid = (len(summary["indices"]) > 0 and all(isinstance(i, int) for i in summary["indices"])
+                 and isinstance(summary["source_frames"], int) and len(summary["source_size"]) == 2)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+        return None
+    return summary if valid else None
 
 
 def _index_times(indices: np.ndarray) -> np.ndarray:

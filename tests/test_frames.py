@@ -537,3 +537,23 @@ def test_video_masks_one_per_decoded_frame(tmp_path: Path) -> None:
     write_masks(tmp_path / "masks", make_masks(5, 64, 48))
     with pytest.raises(InputError, match=r"5 masks for 12 video frames, 4 decoded"):
         load_frames(tmp_path, video=VideoOptions(max_frames=4))
+
+
+def test_video_masks_of_another_size_are_refused(tmp_path: Path) -> None:
+    write_video(tmp_path / "clip.avi", smooth_rgb(5, width=200, height=100), "MJPG")
+    write_masks(tmp_path / "masks", make_masks(5, 150, 100))
+    with pytest.raises(InputError, match=r"00000\.png: mask size 150x100 does not match the frames \(64x32\) or "
+                                         r"the video \(200x100\)"):
+        load_frames(tmp_path, video=VideoOptions(max_long_side_px=64))
+
+
+def test_damaged_video_manifest_decodes_again(tmp_path: Path) -> None:
+    write_video(tmp_path / "clip.avi", smooth_rgb(), "MJPG")
+    frames = load_frames(tmp_path)
+    source = tmp_path / "sc4dgs" / "frames" / "source.json"
+    manifest = json.loads(source.read_text())
+    manifest["decoded"] = {"indices": "junk"}
+    source.write_text(json.dumps(manifest))
+    again = load_frames(tmp_path)
+    np.testing.assert_array_equal(again.rgb, frames.rgb)
+    assert json.loads(source.read_text())["decoded"]["indices"] == list(range(N))
