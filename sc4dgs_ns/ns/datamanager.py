@@ -15,9 +15,8 @@ import torch
 
 from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanager, FullImageDatamanagerConfig
 from nerfstudio.data.datasets.base_dataset import InputDataset
+from sc4dgs_ns.ns.dataparser import MOTION_MASK_FILES
 
-MOTION_MASK_FILES = "motion_mask_filenames"
-"""DataparserOutputs metadata key: the mask file of each image, in the images' order."""
 MOTION_MASK = "motion_mask"
 """Batch key of an image's motion mask."""
 

@@ -20,7 +20,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional, Tuple, Type
+from typing import TYPE_CHECKING, Literal, Optional, Tuple, Type
 
 import numpy as np
 import torch
@@ -32,6 +32,12 @@ from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.compat import install_hooks
 from sc4dgs_ns.errors import InputError
+
+if TYPE_CHECKING:
+    from sc4dgs_ns.frames import Frames, VideoOptions
+
+MOTION_MASK_FILES = "motion_mask_filenames"
+"""DataparserOutputs metadata key: the motion mask file of each image, in the images' order."""
 
 
 @dataclass
@@ -140,7 +146,7 @@ def _ply_file_path(transforms: Path) -> Optional[Path]:
     return transforms.parent / name if name else None
 
 
-def _from_colmap(model_dir: Path, frames) -> _Scene:
+def _from_colmap(model_dir: Path, frames: Frames) -> _Scene:
     """A COLMAP model (cameras/images/points3D); images are looked up in the scene's ``frames`` by name."""
     from sc4dgs_ns.cameras_io import read_colmap_model
     from sc4dgs_ns.geometry import opencv_w2c_to_opengl_c2w
@@ -236,7 +242,7 @@ class Sc4dgsDataParser(DataParser):
         scene.mask_paths = motion_mask_files(scene.image_paths, frames.mask_paths, frames.names, output_dir)
         return scene
 
-    def video_options(self):
+    def video_options(self) -> VideoOptions:
         """How a video input is decoded: the ``max_frames``, ``target_fps``, ``max_long_side_px`` settings."""
         from sc4dgs_ns.frames import VideoOptions
 
@@ -326,8 +332,6 @@ class Sc4dgsDataParser(DataParser):
                 self.config.min_seed_points - len(xyz), c2w_train, K_train,
                 [scene.image_paths[i] for i in train_ids], self._depth_range(c2w_train, xyz))
             xyz, rgb = torch.cat([xyz, extra_xyz]), torch.cat([rgb, extra_rgb])
-
-        from sc4dgs_ns.ns.datamanager import MOTION_MASK_FILES
 
         metadata = {"points3D_xyz": xyz, "points3D_rgb": rgb}  # splatfacto's seed points
         if scene.mask_paths is not None:
