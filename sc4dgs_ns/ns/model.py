@@ -19,6 +19,7 @@ from torch.nn import Parameter
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
 from sc4dgs_ns.compat import install_hooks
+from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, project_points
 from sc4dgs_ns.model.deformation import DeformationConfig, DeformationField, deform_gaussians
 
@@ -93,6 +94,10 @@ class Sc4dgsModel(SplatfactoModel):
             dc = RGB2SH(rgb) if self.config.sh_degree > 0 else torch.logit(rgb, eps=1e-10)
             self.gauss_params["features_dc"] = Parameter(dc.to(self.means.device))
 
+        factor = self.config.moving_deformation_l2_factor
+        if not (isinstance(factor, (int, float)) and 0 <= factor < float("inf")):
+            raise InputError(f"--pipeline.model.moving-deformation-l2-factor {factor!r}: must be a number >= 0 "
+                             "(1: the moving Gaussians as the others)")
         self.deformation = DeformationField(self.config.deformation)
         self._last_offsets = None  # the deformation offsets of the last training forward
         self._last_pixels = None  # where that forward drew each Gaussian: (uv [N, 2], depth [N], height, width)

@@ -295,3 +295,10 @@ def test_deformation_l2_weighted_down_for_gaussians_drawn_inside_the_motion_mask
     plain = static_model.get_loss_dict(outputs, {"image": target})["deformation_l2"]
     assert torch.equal(static_model.get_loss_dict(outputs, {"image": target, "motion_mask": left})["deformation_l2"],
                        plain)
+
+
+def test_bad_moving_deformation_l2_factor_is_named():
+    from sc4dgs_ns.errors import InputError
+
+    with pytest.raises(InputError, match="--pipeline.model.moving-deformation-l2-factor -1"):
+        _model(moving_deformation_l2_factor=-1.0)

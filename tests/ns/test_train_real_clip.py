@@ -67,8 +67,10 @@ def test_cpu_smoke_run_on_a_real_clip_draws_the_scene(shared_data, tmp_path):
         for path in sorted((shared_data / "davis-bmx-trees" / folder).iterdir())[:CPU_FRAMES]:
             shutil.copy(path, clip / folder / path.name)
     _, results = _train_and_eval(clip, tmp_path, "sc4dgs-cpu-smoke", CPU_SCHEDULE, timeout=1500)
-    print(f"DAVIS bmx-trees, sc4dgs-cpu-smoke on the CPU: held-out PSNR {results['psnr']:.2f} dB")
+    print(f"DAVIS bmx-trees, sc4dgs-cpu-smoke on the CPU: held-out PSNR {results['psnr']:.2f} dB, static part "
+          f"{results['psnr_static']:.2f} dB (SSIM {results['ssim']:.3f}, static part {results['ssim_static']:.3f})")
     assert results["psnr"] > CPU_PSNR_FLOOR_DB
+    assert results["psnr_static"] > CPU_PSNR_FLOOR_DB  # the clip's masks/ reached the evaluation
 
 
 @pytest.mark.cuda
