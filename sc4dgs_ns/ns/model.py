@@ -2,14 +2,16 @@
 
 Everything else (densification with gsplat's ``DefaultStrategy``, the (1 - λ) L1 + λ (1 - SSIM) loss, metrics) is
 splatfacto's. The overrides are the deformation, rendering through :func:`sc4dgs_ns.model.rasterize.rasterize_gaussians`
-(gsplat on CUDA, a torch reference on the CPU, so the whole model runs without a GPU) and the offline LPIPS metric.
+(gsplat on CUDA, a torch reference on the CPU, so the whole model runs without a GPU), the offline LPIPS metric and,
+for frames with a motion mask (:mod:`sc4dgs_ns.ns.datamanager`), PSNR and SSIM over their static part
+(``psnr_static``, ``ssim_static``). The masks never enter the loss: the moving object is reconstructed as the rest.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Dict, Iterator, List, Literal, Type, Union
+from typing import Dict, Iterator, List, Literal, Tuple, Type, Union
 
 import torch
 from torch.nn import Parameter
@@ -17,7 +19,8 @@ from torch.nn import Parameter
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
 from sc4dgs_ns.compat import install_hooks
-from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c
+from sc4dgs_ns.errors import InputError
+from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, project_points
 from sc4dgs_ns.model.deformation import DeformationConfig, DeformationField, deform_gaussians
 
 GAUSSIAN_KEYS = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
@@ -43,6 +46,10 @@ class Sc4dgsModelConfig(SplatfactoModelConfig):
     log-scale offsets of each Gaussian, summed, averaged over the Gaussians. It asks for the smallest
     deformation that explains the frames. Without it, offsets that leave the images unchanged (a Gaussian sliding
     along its camera ray, which a rotating camera cannot see) drift without bound and the run diverges."""
+    moving_deformation_l2_factor: float = 1.0
+    """Scale of ``deformation_l2`` for the Gaussians drawn inside the training frame's motion mask (their deformed
+    centre projects into it): below 1 lets the moving object's Gaussians move more freely than the static scene's,
+    which the full weight keeps still. 1 treats every Gaussian alike; frames without a mask are not affected."""
     guard_nonfinite_gradients: bool = True
     """Zero non-finite gradients where they enter the deformation MLP: the MLP is shared by every Gaussian, so one
     NaN from a degenerate Gaussian in the rasterizer's backward would otherwise poison all of them in one step."""
@@ -87,8 +94,13 @@ class Sc4dgsModel(SplatfactoModel):
             dc = RGB2SH(rgb) if self.config.sh_degree > 0 else torch.logit(rgb, eps=1e-10)
             self.gauss_params["features_dc"] = Parameter(dc.to(self.means.device))
 
+        factor = self.config.moving_deformation_l2_factor
+        if not (isinstance(factor, (int, float)) and 0 <= factor < float("inf")):
+            raise InputError(f"--pipeline.model.moving-deformation-l2-factor {factor!r}: must be a number >= 0 "
+                             "(1: the moving Gaussians as the others)")
         self.deformation = DeformationField(self.config.deformation)
         self._last_offsets = None  # the deformation offsets of the last training forward
+        self._last_pixels = None  # where that forward drew each Gaussian: (uv [N, 2], depth [N], height, width)
         # The training step, saved with the checkpoint so that a reloaded model renders as it did when saved
         # (splatfacto assumes a fully trained model, step 30000, on load).
         self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long, device=self.means.device))
@@ -137,9 +149,50 @@ class Sc4dgsModel(SplatfactoModel):
         loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
         offsets = getattr(self, "_last_offsets", None)
         if self.training and offsets is not None and self.config.deformation_l2_weight > 0:
-            loss_dict["deformation_l2"] = self.config.deformation_l2_weight * sum(
-                (offset.float() ** 2).sum(-1).mean() for offset in offsets)
+            per_gaussian = sum((offset.float() ** 2).sum(-1) for offset in offsets)  # [N]
+            weights = self._moving_weights(batch)
+            if weights is not None:
+                per_gaussian = per_gaussian * weights
+            loss_dict["deformation_l2"] = self.config.deformation_l2_weight * per_gaussian.mean()
         return loss_dict
+
+    def _moving_weights(self, batch: Dict[str, torch.Tensor]) -> Union[torch.Tensor, None]:
+        """``moving_deformation_l2_factor`` for the Gaussians the last training forward drew inside the batch's
+        motion mask, 1 for the others ``[N]``; None when it does not apply (factor 1, no mask)."""
+        from sc4dgs_ns.ns.datamanager import MOTION_MASK
+
+        pixels = getattr(self, "_last_pixels", None)
+        if pixels is None or MOTION_MASK not in batch:
+            return None
+        uv, depth, height, width = pixels
+        moving = batch[MOTION_MASK].to(uv.device)[..., 0]  # [h, w] bool, possibly at another resolution
+        column = torch.floor(uv[:, 0] * moving.shape[1] / width).long()  # [N] (pixel centres at +0.5)
+        row = torch.floor(uv[:, 1] * moving.shape[0] / height).long()
+        inside = (depth > 0) & (column >= 0) & (column < moving.shape[1]) & (row >= 0) & (row < moving.shape[0])
+        drawn_moving = torch.zeros_like(inside)
+        drawn_moving[inside] = moving[row[inside], column[inside]]
+        factor = self.config.moving_deformation_l2_factor
+        return torch.where(drawn_moving, torch.full_like(uv[:, 0], factor), torch.ones_like(uv[:, 0]))
+
+    def get_image_metrics_and_images(self, outputs: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor]
+                                     ) -> Tuple[Dict[str, float], Dict[str, torch.Tensor]]:
+        """splatfacto's metrics (PSNR, SSIM, LPIPS on the whole frame) and images, plus ``psnr_static`` and
+        ``ssim_static`` over the pixels outside the frame's motion mask when it has one."""
+        from sc4dgs_ns.eval.masked import masked_psnr, masked_ssim
+        from sc4dgs_ns.ns.datamanager import MOTION_MASK
+
+        metrics, images = super().get_image_metrics_and_images(outputs, batch)
+        if MOTION_MASK not in batch:
+            return metrics, images
+        gt = self.composite_with_background(self.get_gt_img(batch["image"]), outputs["background"])  # [H, W, 3]
+        moving = batch[MOTION_MASK].to(self.device)[..., 0]  # [h, w] bool
+        if moving.shape != gt.shape[:2]:  # the image was downscaled for a training-time evaluation
+            moving = torch.nn.functional.interpolate(moving[None, None].float(), size=gt.shape[:2])[0, 0] > 0
+        gt = torch.moveaxis(gt, -1, 0)[None]  # [1, 3, H, W]
+        pred = torch.moveaxis(outputs["rgb"], -1, 0)[None]  # [1, 3, H, W]
+        metrics["psnr_static"] = masked_psnr(pred, gt, ~moving)
+        metrics["ssim_static"] = masked_ssim(pred, gt, ~moving, self.ssim.win)
+        return metrics, images
 
     @torch.no_grad()
     def deformed_gaussians(self, time: float) -> Dict[str, torch.Tensor]:
@@ -182,6 +235,10 @@ class Sc4dgsModel(SplatfactoModel):
 
         bottom = c2w.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(c2w.shape[0], 1, 4)
         viewmats = opengl_c2w_to_opencv_w2c(torch.cat([c2w[:, :3, :4], bottom], dim=1))  # [1, 4, 4]
+        self._last_pixels = None
+        if self._last_offsets is not None and self.config.moving_deformation_l2_factor != 1.0:
+            uv, depth = project_points(gaussians["means"].detach(), viewmats[0].detach(), K[0])  # [N, 2], [N]
+            self._last_pixels = (uv, depth, H, W)
         render_mode = "RGB+ED" if self.config.output_depth_during_training or not self.training else "RGB"
         colors = torch.cat((gaussians["features_dc"][:, None, :], gaussians["features_rest"]), dim=1)
         if self.config.sh_degree > 0:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import pytest
@@ -243,3 +244,61 @@ def test_a_nonfinite_gaussian_cannot_poison_the_shared_mlp():
     (gaussians["means"][finite].sum() + gaussians["scales"][finite].sum()).backward()
     grads = torch.cat([p.grad.reshape(-1) for p in model.deformation.parameters() if p.grad is not None])
     assert torch.isfinite(grads).all() and grads.abs().sum() > 0
+
+
+def test_eval_metrics_on_the_static_part_when_the_frame_has_a_motion_mask():
+    model = _model(deformation_warmup_steps=0)
+    model.eval()
+    gt = torch.full((96, 128, 3), 0.5)  # large enough for LPIPS' AlexNet
+    moving = torch.zeros(96, 128, 1, dtype=torch.bool)
+    moving[10:60, 20:70] = True
+    pred = gt + torch.where(moving, 0.3, 0.02)  # [H, W, 3]
+    outputs = {"rgb": pred, "background": torch.zeros(3)}
+    metrics, _ = model.get_image_metrics_and_images(outputs, {"image": gt, "motion_mask": moving})
+    assert metrics["psnr_static"] == pytest.approx(-10 * math.log10(0.02 ** 2), abs=1e-3)
+    share = float(moving.float().mean())
+    assert metrics["psnr"] == pytest.approx(-10 * math.log10(share * 0.09 + (1 - share) * 0.0004), abs=1e-3)
+    assert metrics["ssim_static"] > metrics["ssim"]
+    plain, _ = model.get_image_metrics_and_images(outputs, {"image": gt})
+    assert "psnr_static" not in plain and plain["psnr"] == pytest.approx(metrics["psnr"])
+
+
+def test_deformation_l2_weighted_down_for_gaussians_drawn_inside_the_motion_mask():
+    from sc4dgs_ns.geometry import opengl_c2w_to_opencv_w2c, project_points
+
+    model = _model(deformation_warmup_steps=0, moving_deformation_l2_factor=0.1)
+    _perturb_mlp(model)
+    target = torch.full((HEIGHT, WIDTH, 3), 0.5)
+    left = torch.zeros(HEIGHT, WIDTH, 1, dtype=torch.bool)
+    left[:, : WIDTH // 2] = True
+
+    def l2(mask):
+        outputs = _train_step(model, step=1, time=0.5)
+        batch = {"image": target} if mask is None else {"image": target, "motion_mask": mask}
+        return float(model.get_loss_dict(outputs, batch)["deformation_l2"].detach())
+
+    unmasked = l2(None)
+    assert l2(torch.zeros_like(left)) == pytest.approx(unmasked, rel=1e-6)
+    assert l2(torch.ones_like(left)) == pytest.approx(0.1 * unmasked, rel=1e-5)  # every Gaussian is in view
+    half = l2(left)
+    offsets = sum((o.detach() ** 2).sum(-1) for o in model._last_offsets)  # [N]
+    c2w = torch.cat([_camera(0.5).camera_to_worlds[0], torch.tensor([[0.0, 0.0, 0.0, 1.0]])])
+    uv, _ = project_points(model.deformed_gaussians(0.5)["means"], opengl_c2w_to_opencv_w2c(c2w),
+                           _camera(0.5).get_intrinsics_matrices()[0])
+    on_left = uv[:, 0] < WIDTH / 2  # the deformed centres drawn in the masked half
+    assert 0 < on_left.float().mean() < 1
+    expected = 0.01 * (torch.where(on_left, 0.1, 1.0) * offsets).mean()
+    assert half == pytest.approx(float(expected), rel=1e-5)
+    static_model = _model(deformation_warmup_steps=0)  # factor 1: the mask changes nothing
+    _perturb_mlp(static_model)
+    outputs = _train_step(static_model, step=1, time=0.5)
+    plain = static_model.get_loss_dict(outputs, {"image": target})["deformation_l2"]
+    assert torch.equal(static_model.get_loss_dict(outputs, {"image": target, "motion_mask": left})["deformation_l2"],
+                       plain)
+
+
+def test_bad_moving_deformation_l2_factor_is_named():
+    from sc4dgs_ns.errors import InputError
+
+    with pytest.raises(InputError, match="--pipeline.model.moving-deformation-l2-factor -1"):
+        _model(moving_deformation_l2_factor=-1.0)
