@@ -10,6 +10,7 @@ from sc4dgs_ns.errors import InputError
 Preset = Literal["orbit", "rotate", "static", "long", "rig", "slow_orbit", "pan"]
 Layout = Literal["room", "box_room", "facade", "distant"]
 TextureStyle = Literal["waves", "patches", "bricks"]
+ObjectPath = Literal["wander", "cross"]
 
 PRESET_NUM_FRAMES = {"orbit": 60, "rotate": 60, "static": 40, "long": 800, "rig": 12, "slow_orbit": 120, "pan": 60}
 """Frames per preset when :attr:`SynthConfig.num_frames` is None."""
@@ -52,6 +53,10 @@ class SynthConfig:
     """Apply a slow global brightness change over time (a gain of up to +-20%)."""
     num_objects: int = 1
     """Number of moving, deforming textured ellipsoids (0-6)."""
+    object_path: ObjectPath = "wander"
+    """How the objects move: 'wander' (Lissajous curves around the scene centre, pulsing and spinning) or 'cross'
+    (one large ellipsoid, about a third of the frame wide, crossing the camera's view from left to right once over
+    the clip, slowly spinning; needs num_objects 1)."""
     camera_shake_m: float = 0.0
     """Standard deviation (metres) of random per-frame offsets of the camera centre (hand-held shake, rotation
     unchanged); 0 keeps the path smooth."""
@@ -94,5 +99,10 @@ class SynthConfig:
             raise InputError(f"--num-objects: {self.num_objects} is out of range; use 0 to 6")
         if not 1 <= self.supersample <= 8:
             raise InputError(f"--supersample: {self.supersample} is out of range; use 1 to 8")
+        if self.object_path not in ("wander", "cross"):
+            raise InputError(f"--object-path: unknown path {self.object_path!r}; use wander or cross")
+        if self.object_path == "cross" and self.num_objects != 1:
+            raise InputError(f"--num-objects: {self.num_objects} with --object-path cross; the crossing object is "
+                             "one ellipsoid: use --num-objects 1")
         if self.num_markers < 0:
             raise InputError(f"--num-markers: {self.num_markers} must be >= 0")

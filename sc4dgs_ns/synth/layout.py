@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sc4dgs_ns.synth.config import FPS, SynthConfig
-from sc4dgs_ns.synth.paths import SCENE_TARGET
+from sc4dgs_ns.synth.paths import SCENE_TARGET, camera_path
 from sc4dgs_ns.synth.scene import ObjectsFrame, StaticScene
 from sc4dgs_ns.synth.texture import Texture, make_texture
 
@@ -108,13 +108,44 @@ class ObjectMotion:
                             self.texture_offsets, self.colours, self.texture)
 
 
+CROSS_DEPTH_FRACTION = 0.6
+"""The crossing object moves at this fraction of the mid-clip camera's distance to the scene centre."""
+CROSS_WIDTH_FRACTION = 1.0 / 3.0
+"""Its diameter, as a fraction of the frame width at that depth."""
+CROSS_TRAVEL = 1.3
+"""Its path spans this many times the frame width at that depth (it enters and leaves the view)."""
+
+
+def crossing_path(config: SynthConfig) -> tuple[np.ndarray, float]:
+    """Centres ``[N, 3]`` (world) and radius (metres) of one large object crossing the view of the preset's
+    mid-clip camera from left to right, at constant speed over the clip, in front of the scene centre."""
+    n = config.resolved_num_frames()
+    w2c = camera_path(config.preset, n)[n // 2]  # [4, 4]
+    rot = w2c[:3, :3]
+    eye = -rot.T @ w2c[:3, 3]
+    right, forward = rot[0], rot[2]  # camera axes in world
+    depth = CROSS_DEPTH_FRACTION * max(float((SCENE_TARGET - eye) @ forward), 1.0)
+    view_width_m = depth * config.width / config.resolved_focal_px()
+    half_travel = 0.5 * CROSS_TRAVEL * view_width_m
+    s = np.linspace(-1.0, 1.0, n)[:, None]  # [N, 1]
+    return eye + depth * forward + s * half_travel * right, 0.5 * CROSS_WIDTH_FRACTION * view_width_m
+
+
 def build_object_motion(config: SynthConfig, rng: np.random.Generator) -> ObjectMotion:
     """Smooth motions (seconds at :data:`FPS`, so speed does not depend on the frame count): each ellipsoid's
-    centre follows a Lissajous curve, its semi-axes pulse by +-20% and it spins about a random axis."""
+    centre follows a Lissajous curve, its semi-axes pulse by +-20% and it spins about a random axis. With
+    ``object_path='cross'`` one large ellipsoid crosses the view instead (:func:`crossing_path`)."""
     n, k = config.resolved_num_frames(), config.num_objects
     seconds = np.arange(n) / FPS  # [N]
     focal = config.resolved_focal_px()
     texture = make_texture(rng, min_period_m=TEXTURE_MIN_PIXELS * 4.0 / focal, max_period_m=0.8)
+    if config.object_path == "cross":
+        path, radius = crossing_path(config)
+        base_radii = radius * np.array([[1.0, 1.2, 1.0]])  # [1, 3] upright
+        spin = _axis_angle(np.array([0.0, 1.0, 0.0]), 0.5 * seconds)  # [N, 3, 3]
+        colours = rng.uniform(0.45, 0.95, (1, 3))
+        return ObjectMotion(path[:, None], spin[:, None], np.broadcast_to(base_radii, (n, 1, 3)).copy(), base_radii,
+                            rng.uniform(-20, 20, (1, 3)), colours.astype(np.float32), texture)
     size = 1.0 if k <= 1 else 0.75
     centres = np.zeros((n, k, 3))
     rotations = np.zeros((n, k, 3, 3))
