@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from sc4dgs_ns.errors import InputError
+from sc4dgs_ns.masks.config import MASK_MODES, MaskEstimatorConfig
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig  # noqa: F401  (re-exported)
 
 CALIBRATION_FILE = "calibration.json"
@@ -210,6 +211,12 @@ class CalibrationConfig:
     """Default-mode solver settings."""
     paper: PaperConfig = field(default_factory=PaperConfig)
     """Paper-mode settings."""
+    masks: Literal["auto", "given", "none"] = "auto"
+    """Motion masks: auto uses the scene's masks/ when it has one and estimates them otherwise (no learned
+    weights: sc4dgs_ns/masks/); given requires masks/; none calibrates on every point. The masks used are written
+    to <output>/masks/ (copy a corrected folder to <scene>/masks/ to have it used)."""
+    masks_estimator: MaskEstimatorConfig = field(default_factory=MaskEstimatorConfig)
+    """Settings of the motion-mask estimation (masks=auto without masks/)."""
     min_points_per_frame: int = 8
     """A frame with fewer tracked structural points than this cannot be calibrated (input error naming it)."""
     use_cache: bool = True
@@ -224,7 +231,9 @@ class CalibrationConfig:
         check_settings(prefix, [
             (self.mode in ("default", "paper"), "mode", "must be default or paper"),
             (self.min_points_per_frame >= 3, "min_points_per_frame", "must be >= 3"),
+            (self.masks in MASK_MODES, "masks", "must be auto, given or none"),
         ], self)
+        self.masks_estimator.validate(prefix + "masks-estimator.")
         self.spe.validate()
         self.solver.validate(prefix + "solver.")
         self.paper.validate(prefix + "paper.")

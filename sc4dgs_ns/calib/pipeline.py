@@ -336,7 +336,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
         write_track_pictures(frames, points, output_dir)
         timings["spe"] = time.perf_counter() - tic
         tic = time.perf_counter()
-        result, obs = solve_tracks(_tracks_dict(points), config, progress=progress,
+        result, obs = solve_tracks(tracks_dict(points), config, progress=progress,
                                    source=str(output_dir / TRACKS_FILE))
         timings["calibrate"] = time.perf_counter() - tic
         converted = [p for p in file_paths if not p.startswith("..") and not Path(p).is_absolute()]
@@ -345,7 +345,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
                              recorded_inputs=[*SPE_OUTPUTS, *converted])
 
 
-def _tracks_dict(points) -> dict:
+def tracks_dict(points) -> dict:
     return {"points_2d": points.points_2d, "point_ids": points.point_ids, "num_points": points.num_points,
             "image_size": np.asarray(points.image_size), "frame_names": np.asarray(points.frame_names),
             "times": points.times}
@@ -358,7 +358,7 @@ def calibrate_tracks_file(tracks_path: Path, output_dir: Path, config: Optional[
     from sc4dgs_ns.spe.extract import StructuralPoints
 
     config = config if config is not None else CalibrationConfig()
-    tracks = _tracks_dict(StructuralPoints.load(tracks_path))  # InputError for a missing or malformed file
+    tracks = tracks_dict(StructuralPoints.load(tracks_path))  # InputError for a missing or malformed file
     tic = time.perf_counter()
     result, obs = solve_tracks(tracks, config, source=str(tracks_path))
     timings = {"calibrate": time.perf_counter() - tic}

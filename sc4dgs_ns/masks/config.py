@@ -1,0 +1,81 @@
+"""Settings of the motion-mask estimator (a plain dataclass that imports no solver: it is part of
+``CalibrationConfig``, whose fields are the CLI's ``--config.masks-estimator.*``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sc4dgs_ns.errors import InputError
+
+MASKS_DIR = "masks"
+"""Folder of the masks a calibration used, in its output folder (``<output>/masks/<frame name>.png``)."""
+MASKS_SHEET = "masks.png"
+"""Contact sheet of the frames with their masks tinted, in the output folder."""
+MASK_MODES = ("auto", "given", "none")
+
+
+@dataclass
+class MaskEstimatorConfig:
+    """Automatic motion masks: flag the structural-point tracks that move independently of the camera, then
+    densify them to pixel masks with optical flow checked against the calibrated cameras."""
+
+    epipolar_gap_frames: int = 3
+    """Frame gap of the pairs whose fundamental matrix / homography (MAGSAC) screens the tracks first."""
+    epipolar_sigmas: float = 5.0
+    """A track whose median epipolar (or homography) residual exceeds this many robust noise sigmas is moving."""
+    calibration_rounds: int = 2
+    """Calibrate on the confident-static tracks, flag the tracks the cameras do not explain, repeat this often."""
+    residual_sigmas: float = 5.0
+    """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
+    sigmas of the static tracks' errors is moving."""
+    min_residual_px: float = 1.0
+    """Floor of both track thresholds (pixels)."""
+    flow_gap_frames: int = 2
+    """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
+    double_gap: bool = False
+    """Also compare each frame with the frames 2 x flow_gap_frames away (slow objects) and keep the larger
+    residual, each in units of its own threshold."""
+    flow_sigmas: float = 4.0
+    """A pixel is moving where its flow misses the calibrated cameras' prediction (any depth in front of the
+    camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
+    min_flow_residual_px: float = 1.0
+    """Floor of the dense threshold (pixels)."""
+    weak_fraction: float = 0.6
+    """Moving regions grow into the connected pixels above this fraction of the threshold (hysteresis)."""
+    flow_fb_threshold_px: float = 1.0
+    """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
+    max_inverse_depth_factor: float = 1.5
+    """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
+    min_area_fraction: float = 0.002
+    """Moving regions without a flagged track are kept only above this share of the frame and with a residual of
+    3x the threshold."""
+    temporal_window: int = 1
+    """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
+    dilation_px: int = 1
+    """Grow the final masks by this radius (pixels)."""
+
+    def validate(self, prefix: str = "--config.masks-estimator.") -> None:
+        """Raise :class:`InputError` naming the first setting that cannot work."""
+        positive = ("epipolar_sigmas", "residual_sigmas", "min_residual_px", "flow_sigmas", "min_flow_residual_px",
+                    "flow_fb_threshold_px")
+        checks = [
+            (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
+            (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
+            (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
+            (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,
+             "max_inverse_depth_factor", "must be >= 1"),
+            (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",
+             "must be in [0, 1]"),
+            (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),
+            (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
+            (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
+        ]
+        for ok, name, requirement in checks:
+            if not ok:
+                raise InputError(f"{prefix}{name.replace('_', '-')} {getattr(self, name)!r}: {requirement}")
+
+
+def _finite(value: float) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)

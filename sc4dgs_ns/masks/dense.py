@@ -1,0 +1,197 @@
+"""Per-frame pixel motion masks from optical flow checked against calibrated cameras.
+
+For a pixel ``x`` of frame i and a static 3D point at inverse depth ``rho`` (camera i), its image in frame j is
+``p(rho) = pi(K (R K^-1 x~ + rho t))`` with ``(R, t)`` the pose of j relative to i: as ``rho`` runs from 0 (at
+infinity) to the largest static inverse depth it traces a segment of the image. The background residual of the
+flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_residual_px`): zero for any static
+depth, also under a pure rotation (the segment is a point). Thresholded, cleaned and kept where flagged moving tracks
+(or a strong residual) support it, then voted over time (:func:`densify_masks`).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from sc4dgs_ns.geometry import pixel_centres
+from sc4dgs_ns.masks.config import MaskEstimatorConfig
+
+MIN_Z = 1e-6
+
+
+def grey(rgb: np.ndarray) -> np.ndarray:
+    """``[H, W, 3]`` uint8 RGB -> ``[H, W]`` uint8 grey."""
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
+    """Optical flow ``[H, W, 2]`` (pixels, x then y) from ``grey_a`` to ``grey_b`` ``[H, W]`` uint8 (OpenCV DIS,
+    medium preset)."""
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    return dis.calc(grey_a, grey_b, None)
+
+
+def warp_by_flow(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """``image`` ``[H, W, ...]`` of frame j sampled at ``x + flow(x)`` (``flow`` ``[H, W, 2]`` from frame i to j):
+    frame j's values seen from frame i (bilinear, border replicated)."""
+    h, w = flow.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def forward_backward_px(flow_ab: np.ndarray, flow_ba: np.ndarray) -> np.ndarray:
+    """``|flow_ab(x) + flow_ba(x + flow_ab(x))|`` ``[H, W]`` (pixels): large where ``x`` is occluded in b."""
+    return np.linalg.norm(flow_ab + warp_by_flow(flow_ba, flow_ab), axis=-1)
+
+
+def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray, K: np.ndarray,
+                           max_inverse_depth: float) -> np.ndarray:
+    """Distance ``[H, W]`` (pixels in frame j) from each pixel's flow target to the segment of images a static
+    point there could have in frame j (inverse depths 0 .. ``max_inverse_depth``, in front of both cameras).
+
+    Args:
+        flow: ``[H, W, 2]`` flow from frame i to frame j. w2c_i, w2c_j: ``[4, 4]`` OpenCV world-to-camera.
+        K: ``[3, 3]`` intrinsics (project pixel convention).
+    """
+    h, w = flow.shape[:2]
+    rel = w2c_j @ np.linalg.inv(w2c_i)  # [4, 4] camera i -> camera j
+    R, t = rel[:3, :3], rel[:3, 3]
+    uv = pixel_centres(h, w).reshape(-1, 2)  # [HW, 2]
+    x = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [HW, 3] rays of camera i
+    base = x @ R.T  # [HW, 3] R x~ (the point at infinity)
+    rho_max = np.full(len(uv), float(max_inverse_depth))
+    if t[2] < 0:  # keep the far end in front of camera j
+        rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    p0 = _project(base, K)  # [HW, 2]
+    p1 = _project(base + rho_max[:, None] * t, K)
+    y = uv + flow.reshape(-1, 2)
+    d = p1 - p0
+    s = np.clip(np.einsum("mi,mi->m", y - p0, d) / np.maximum(np.einsum("mi,mi->m", d, d), 1e-12), 0.0, 1.0)
+    residual = np.linalg.norm(y - (p0 + s[:, None] * d), axis=1)
+    residual[base[:, 2] <= MIN_Z] = np.inf  # the pixel's ray leaves camera j's view: nothing static lands there
+    return residual.reshape(h, w)
+
+
+def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    z = np.maximum(cam[:, 2:], MIN_Z)
+    return (cam[:, :2] / z) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``[H, W]`` bool with every region not connected to the border through unmasked pixels filled."""
+    h, w = mask.shape
+    padded = np.zeros((h + 2, w + 2), np.uint8)
+    padded[1:-1, 1:-1] = mask
+    flood = padded.copy()
+    cv2.floodFill(flood, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2)
+    return (flood[1:-1, 1:-1] != 2)
+
+
+def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, weak_fraction: float,
+               seeds_xy: np.ndarray, min_area_px: float) -> np.ndarray:
+    """Background residuals ``residual`` ``[H, W]`` (pixels; ``known`` ``[H, W]`` bool where the flow is reliable)
+    -> the regions that are moving. Pixels above ``threshold_px``, opened (3x3), are split into connected
+    components, each kept if it holds one of ``seeds_xy`` ``[S, 2]`` (flagged tracks on this frame, pixel
+    convention) or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown
+    by hysteresis into the connected pixels above ``weak_fraction`` x the threshold; holes filled."""
+    kernel = np.ones((3, 3), np.uint8)
+    moving = known & (residual > threshold_px)
+    opened = cv2.morphologyEx(moving.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+    closed = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, kernel)
+    count, labels = cv2.connectedComponents(closed, connectivity=8)
+    if count <= 1:
+        return np.zeros_like(moving, dtype=bool)
+    keep = np.zeros(count, bool)
+    if len(seeds_xy):
+        h, w = moving.shape
+        cols = np.clip(np.floor(seeds_xy[:, 0]).astype(int), 0, w - 1)
+        rows = np.clip(np.floor(seeds_xy[:, 1]).astype(int), 0, h - 1)
+        seeded = np.zeros_like(closed)
+        seeded[rows, cols] = 1
+        seeded = cv2.dilate(seeded, np.ones((5, 5), np.uint8)).astype(bool)
+        keep[np.unique(labels[seeded & (labels > 0)])] = True
+    areas = np.bincount(labels.ravel(), minlength=count)
+    for label in np.flatnonzero((areas >= max(min_area_px, 1)) & ~keep):
+        if label > 0 and np.median(residual[labels == label]) >= 3 * threshold_px:
+            keep[label] = True
+    keep[0] = False
+    strong = keep[labels]
+    weak = (known & (residual > weak_fraction * threshold_px)) | strong
+    count, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
+    grown = np.zeros(count, bool)
+    grown[np.unique(labels[strong])] = True
+    grown[0] = False
+    return fill_holes(grown[labels])
+
+
+def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
+                  seeds_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
+                  ) -> tuple[np.ndarray, dict]:
+    """Pixel motion masks of a video.
+
+    Args:
+        rgb: ``[N, H, W, 3]`` uint8 frames. w2c: ``[N, 4, 4]`` calibrated OpenCV world-to-camera. K: ``[3, 3]``.
+        max_inverse_depth: ``[N]`` largest inverse depth a static point may have in each frame (camera units).
+        seeds_xy: per frame ``[S_i, 2]`` pixels of the tracks flagged as moving (a moving region needs one, on
+            its frame or on a frame at most ``flow_gap_frames`` away, or a strong residual).
+        progress: optional callable called once per frame.
+
+    Returns:
+        (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame and the share of occluded pixels).
+    """
+    n, h, w = rgb.shape[:3]
+    greys = [grey(f) for f in rgb]
+    gap = max(1, min(config.flow_gap_frames, n - 1))
+    flows: dict[tuple[int, int], np.ndarray] = {}
+
+    def flow(i: int, j: int) -> np.ndarray:
+        if (i, j) not in flows:
+            flows[(i, j)] = dense_flow(greys[i], greys[j])
+        return flows[(i, j)]
+
+    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Background residual [H, W] of frame i against the frames ``step`` before and after it (mean over the
+        reliable ones, 0 where none) and where one was reliable [H, W]."""
+        sums, counts = np.zeros((h, w)), np.zeros((h, w))
+        for j in (i - step, i + step):
+            if 0 <= j < n:
+                f_ij = flow(i, j)
+                reliable = forward_backward_px(f_ij, flow(j, i)) <= config.flow_fb_threshold_px
+                r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
+                sums += np.where(reliable, np.minimum(r, 1e6), 0.0)
+                counts += reliable
+        return sums / np.maximum(counts, 1), counts > 0
+
+    raw = np.zeros((n, h, w), bool)
+    thresholds, occluded = [], []
+    steps = [gap] + ([2 * gap] if config.double_gap and 2 * gap < n else [])
+    for i in range(n):
+        scaled, known = np.zeros((h, w)), np.zeros((h, w), bool)
+        for step in steps:  # residual in units of its threshold, the larger of the two gaps
+            residual, reliable = residual_at(i, step)
+            sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
+            threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
+            scaled = np.maximum(scaled, np.where(reliable, residual / threshold, 0.0))
+            known |= reliable
+            thresholds.append(threshold)
+        nearby_seeds = np.concatenate([seeds_xy[j] for j in range(max(0, i - gap), min(n, i + gap + 1))])
+        raw[i] = clean_mask(scaled, known, 1.0, config.weak_fraction, nearby_seeds.reshape(-1, 2),
+                            config.min_area_fraction * h * w)
+        occluded.append(float(1 - known.mean()))
+        if progress is not None:
+            progress()
+    masks = raw
+    if config.temporal_window and n > 1:
+        masks = np.zeros_like(raw)
+        for i in range(n):
+            votes = [raw[i].astype(np.float32)]
+            for j in (i - gap, i + gap):
+                if 0 <= j < n:
+                    votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)))
+            masks[i] = np.mean(votes, axis=0) >= 0.5
+    if config.dilation_px > 0:
+        size = 2 * config.dilation_px + 1
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+        masks = np.stack([cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks])
+    return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
+                   "occluded_fraction_mean": float(np.mean(occluded))}

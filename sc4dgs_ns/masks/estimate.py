@@ -1,0 +1,115 @@
+"""Estimate the motion masks of a video without learned weights: SPE without masks, tracks flagged as moving by
+two-view geometry, then by the calibration's own reprojection errors (calibrate on the confident-static tracks,
+flag what the cameras do not explain, repeat), then densified to pixel masks by optical flow checked against the
+calibrated cameras (:mod:`sc4dgs_ns.masks.dense`)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sc4dgs_ns.errors import InputError
+from sc4dgs_ns.geometry import intrinsics_matrix
+from sc4dgs_ns.masks.dense import densify_masks
+from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores
+
+if TYPE_CHECKING:
+    from sc4dgs_ns.calib.config import CalibrationConfig
+    from sc4dgs_ns.frames import Frames
+
+
+@dataclass
+class EstimatedMasks:
+    masks: np.ndarray  # [N, H, W] bool, True = moving
+    moving_tracks: np.ndarray  # [H_tracks] bool: tracks of the unmasked SPE flagged as moving
+    stats: dict = field(default_factory=dict)
+
+
+def drop_tracks(tracks: dict, drop: np.ndarray) -> tuple[dict, np.ndarray]:
+    """``tracks`` (arrays of tracks.npz) without the tracks ``drop`` [H] bool, ids renumbered compactly; also the
+    old id of each new one [H']."""
+    kept = np.flatnonzero(~drop)
+    new_id = np.full(len(drop) + 1, -1, np.int64)  # index -1 (empty slot) maps to -1
+    new_id[kept] = np.arange(len(kept))
+    ids = new_id[tracks["point_ids"]]
+    points_2d = np.where((ids >= 0)[..., None], tracks["points_2d"], -1.0).astype(np.float32)
+    return dict(tracks, point_ids=ids.astype(np.int32), points_2d=points_2d, num_points=len(kept)), kept
+
+
+def max_inverse_depths(w2c: np.ndarray, points: np.ndarray, factor: float) -> np.ndarray:
+    """Per frame [N]: ``factor`` / the 0.5th-percentile depth of the static points ``points`` [P, 3] in front of the
+    camera (0 where none: only points at infinity are static there)."""
+    cam = np.einsum("nij,pj->npi", w2c[:, :3, :3], points) + w2c[:, None, :3, 3]  # [N, P, 3]
+    out = np.zeros(len(w2c))
+    for i, z in enumerate(cam[..., 2]):
+        z = z[z > 0]
+        if len(z):
+            out[i] = factor / max(float(np.percentile(z, 0.5)), 1e-9)
+    return out
+
+
+def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
+    """Motion masks of ``frames`` (its own masks are ignored) with the settings ``config.masks_estimator``; SPE and
+    the intermediate calibrations use ``config.spe`` and ``config.solver``."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.calib.pipeline import solve_tracks, tracks_dict
+    from sc4dgs_ns.spe.extract import extract_structural_points
+
+    settings = config.masks_estimator
+    timings: dict = {}
+    tic = time.perf_counter()
+    unmasked = replace(frames, masks=None)
+    tracks = tracks_dict(extract_structural_points(unmasked, config.spe, progress=progress))
+    timings["spe"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    num_tracks = int(tracks["num_points"])
+    scores = epipolar_scores(tracks["point_ids"], tracks["points_2d"], num_tracks, settings.epipolar_gap_frames)
+    moving, epipolar_threshold = flag_outliers(scores, settings.epipolar_sigmas, settings.min_residual_px)
+    stats = {"num_tracks": num_tracks, "epipolar_flagged": int(moving.sum()),
+             "epipolar_threshold_px": epipolar_threshold, "rounds": []}
+    timings["epipolar"] = time.perf_counter() - tic
+    solver_config = replace(config, mode="default")
+    result = None
+    for _ in range(settings.calibration_rounds):
+        tic = time.perf_counter()
+        static_tracks, kept = drop_tracks(tracks, moving)
+        try:
+            result, _ = solve_tracks(static_tracks, solver_config, source="motion-mask estimation")
+        except InputError as exc:
+            raise InputError(f"{exc} [after removing {int(moving.sum())} tracks flagged as moving by the motion-mask "
+                             "estimation; give masks/ or pass --config.masks none]") from None
+        errors = reprojection_scores(tracks["point_ids"], tracks["points_2d"], num_tracks, result.w2c,
+                                     result.focal_px, result.cx, result.cy)
+        reference = np.zeros(num_tracks, bool)
+        reference[kept[result.point_valid]] = True
+        flagged, threshold = flag_outliers(errors, settings.residual_sigmas, settings.min_residual_px, reference)
+        stats["rounds"].append({"flagged": int(flagged.sum()), "threshold_px": threshold,
+                                "motion": result.motion, "focal_px": result.focal_px})
+        timings.setdefault("calibrate", 0.0)
+        timings["calibrate"] += time.perf_counter() - tic
+        if np.array_equal(flagged, moving):
+            break
+        moving = flagged
+    tic = time.perf_counter()
+    static_points = result.points[result.point_valid & ~moving[kept]]  # [P, 3] world
+    K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
+    rho_max = max_inverse_depths(result.w2c, static_points, settings.max_inverse_depth_factor)
+    seeds = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
+             for i in range(len(frames))]
+    if progress:
+        from rich.progress import Progress
+
+        with Progress(transient=True) as bar:
+            task = bar.add_task("motion masks (optical flow)", total=len(frames))
+            masks, dense_stats = densify_masks(frames.rgb, result.w2c, K, rho_max, seeds, settings,
+                                               progress=lambda: bar.advance(task))
+    else:
+        masks, dense_stats = densify_masks(frames.rgb, result.w2c, K, rho_max, seeds, settings)
+    timings["dense"] = time.perf_counter() - tic
+    stats.update(dense_stats, moving_tracks=int(moving.sum()), timings_s=timings)
+    return EstimatedMasks(masks=masks, moving_tracks=moving, stats=stats)
+
