@@ -16,7 +16,7 @@ import json
 import platform
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Optional, Sequence
 
@@ -33,6 +33,7 @@ from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json, write_transfor
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.io_utils import (ensure_writable_dir, output_lock, remove_stale_temps, save_npz_atomic,
                                 sha256_file)
+from sc4dgs_ns.masks.config import MASKS_DIR, MASKS_SHEET
 from sc4dgs_ns.spe.config import SPE_OUTPUTS
 
 if TYPE_CHECKING:
@@ -143,10 +144,11 @@ def per_frame_errors(result: SolveResult, obs) -> np.ndarray:
 def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height: int, image_paths: list[Path],
                   frame_names: list[str], times: np.ndarray, rgb: Optional[np.ndarray], config: CalibrationConfig,
                   reference: Optional[CameraSet], timings: dict, cache_key: str = "",
-                  recorded_inputs: Sequence[str] = ()) -> CalibrationResult:
+                  recorded_inputs: Sequence[str] = (), masks: Optional[dict] = None) -> CalibrationResult:
     """Write transforms.json, sparse/0, structural_points.ply, trajectory.png and, last, calibration.json, which
     records the SHA-256 of each of them and of ``recorded_inputs`` (files of this run already in ``output_dir``:
-    the SPE outputs, converted frames), the manifest :func:`load_cached` checks."""
+    the SPE outputs, converted frames, masks), the manifest :func:`load_cached` checks. ``masks`` is recorded as
+    calibration.json's ``masks`` ({"source": "given" | "estimated" | "none", "dir": "masks" or None, stats})."""
     output_dir = Path(output_dir)
     tic = time.perf_counter()
     file_paths = relative_file_paths(image_paths, output_dir) if image_paths else [f"{n}.png" for n in frame_names]
@@ -186,6 +188,7 @@ def write_outputs(output_dir: Path, result: SolveResult, obs, width: int, height
         "per_frame_reprojection_error_px": {n: float(e) for n, e in zip(frame_names, per_frame)},
         "model_selection": {"requested": config.solver.motion if config.mode == "default" else None,
                             "chosen": result.motion, "warning": result.warning, "models": result.models},
+        "masks": masks if masks is not None else {"source": "none", "dir": None},
         "focal_hypotheses": result.hypotheses, "loss_history": result.loss_history,
         "timings_s": timings, "metrics_vs_reference": metrics, "config": config.to_json(),
         "versions": _versions(), "cache_key": cache_key,
@@ -298,6 +301,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
     ``<scene>/sc4dgs/``); a second call with the same frames, masks, config and reference returns the cached
     result. Every setting and the output folder are checked before any work."""
     from sc4dgs_ns.frames import default_output_dir, load_frames
+    from sc4dgs_ns.masks.output import remove_masks, write_masks
     from sc4dgs_ns.spe.extract import extract_structural_points
     from sc4dgs_ns.spe.visualise import write_track_pictures
 
@@ -310,12 +314,16 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
     ensure_writable_dir(output_dir)
     with output_lock(output_dir):
         remove_stale_temps(output_dir, [*SPE_OUTPUTS, *CALIBRATION_OUTPUTS, *COLMAP_OUTPUTS, CALIBRATION_FILE,
-                                        "frames", "write-test", Path(COLMAP_DIR).parent.name])
+                                        "frames", "write-test", Path(COLMAP_DIR).parent.name, MASKS_DIR,
+                                        MASKS_SHEET])
         remove_stale_temps(output_dir / Path(COLMAP_DIR).parent, [Path(COLMAP_DIR).name])
         timings: dict = {}
         tic = time.perf_counter()
         frames = load_frames(data, cache_dir=output_dir)
         timings["load_frames"] = time.perf_counter() - tic
+        mask_source = resolve_mask_source(config.masks, frames, data)
+        if mask_source != "given":
+            frames = replace(frames, masks=None)
         reference_path = config.reference
         if reference_path is None and frames.reference_cameras is not None \
                 and frames.reference_cameras.suffix == ".json":
@@ -330,6 +338,23 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
                 return cached
             if why_not:
                 warn(why_not)
+        masks_summary = {"source": mask_source, "dir": MASKS_DIR if mask_source != "none" else None}
+        if mask_source == "estimated":
+            from sc4dgs_ns.masks.estimate import estimate_masks
+
+            tic = time.perf_counter()
+            estimated = estimate_masks(frames, config, progress=progress)
+            frames = replace(frames, masks=estimated.masks)
+            masks_summary.update(estimated.stats)
+            timings["masks"] = time.perf_counter() - tic
+        if frames.masks is not None:
+            written_masks = write_masks(output_dir, frames.rgb, frames.masks, frames.names)
+            per_frame = frames.masks.reshape(len(frames), -1).mean(1)
+            masks_summary.update(moving_fraction_mean=float(per_frame.mean()),
+                                 frames_with_motion=int((per_frame > 0).sum()))
+        else:
+            remove_masks(output_dir)
+            written_masks = []
         tic = time.perf_counter()
         points = extract_structural_points(frames, config.spe, progress=progress)
         points.save(output_dir / TRACKS_FILE)
@@ -342,7 +367,23 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
         converted = [p for p in file_paths if not p.startswith("..") and not Path(p).is_absolute()]
         return write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths, list(frames.names),
                              frames.times, frames.rgb, config, reference, timings, cache_key,
-                             recorded_inputs=[*SPE_OUTPUTS, *converted])
+                             recorded_inputs=[*SPE_OUTPUTS, *converted, *written_masks], masks=masks_summary)
+
+
+def resolve_mask_source(mode: str, frames: Frames, data: Path) -> str:
+    """Which masks a calibration uses ("given", "estimated" or "none") for ``--config.masks`` ``mode``: auto means
+    the scene's masks when it has them and estimated ones otherwise; given without masks is an :class:`InputError`
+    naming the folder."""
+    from sc4dgs_ns.frames import scene_dir
+
+    if mode == "none":
+        return "none"
+    if frames.masks is not None:
+        return "given"
+    if mode == "given":
+        raise InputError(f"--config.masks given: {scene_dir(Path(data)) / 'masks'} not found; put one PNG per frame "
+                         "there (same names as the frames, non-zero = moving) or use --config.masks auto")
+    return "estimated"
 
 
 def tracks_dict(points) -> dict:

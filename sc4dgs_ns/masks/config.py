@@ -29,7 +29,7 @@ class MaskEstimatorConfig:
     residual_sigmas: float = 5.0
     """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
     sigmas of the static tracks' errors is moving."""
-    min_residual_px: float = 1.0
+    min_residual_px: float = 0.5
     """Floor of both track thresholds (pixels)."""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
