@@ -1,0 +1,149 @@
+"""Automatic motion masks (issue 10): each scene is calibrated twice, with its given masks and with them hidden
+(images only, copied to a temporary folder: the masks are estimated), and compared: mask IoU against the given
+masks, and the calibration difference (focal, reprojection error, and the estimated-mask cameras against the
+given-mask cameras after Sim3 alignment, sc4dgs_ns/calib/metrics.py). Synthetic scenes are also scored against
+their ground-truth cameras.
+
+    .venv/bin/python bench/bench_masks.py --seeds 1 2 --append-results
+
+Prints a table and, with --append-results, appends it to bench/RESULTS.md under "## Motion masks (issue 10)".
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
+from sc4dgs_ns.calib.pipeline import calibrate_scene
+from sc4dgs_ns.frames import load_frames
+from sc4dgs_ns.masks.output import mask_iou
+from sc4dgs_ns.synth.config import SynthConfig
+from sc4dgs_ns.synth.generate import generate_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+DAVIS = ROOT.parent / "shared" / "data" / "davis-bmx-trees"
+RESULTS = ROOT / "bench" / "RESULTS.md"
+HEADING = "## Motion masks (issue 10)"
+SYNTHETIC = [("orbit", "room", "wander"), ("rotate", "room", "wander"), ("orbit", "box_room", "wander"),
+             ("orbit", "facade", "wander"), ("orbit", "distant", "wander"), ("orbit", "room", "cross")]
+COLUMNS = [("scene", "{}"), ("iou", "{:.3f}"), ("moving_pct", "{:.1f}"), ("est_moving_pct", "{:.1f}"),
+           ("motion", "{}"), ("focal_given", "{:.1f}"), ("focal_est", "{:.1f}"), ("err_px_given", "{:.3f}"),
+           ("err_px_est", "{:.3f}"), ("pose_ate_pct", "{:.3f}"), ("pose_rot_deg", "{:.3f}"),
+           ("gt_focal_err_pct_given", "{:.3f}"), ("gt_focal_err_pct_est", "{:.3f}"), ("gt_ate_pct_given", "{:.3f}"),
+           ("gt_ate_pct_est", "{:.3f}"), ("gt_rot_deg_given", "{:.3f}"), ("gt_rot_deg_est", "{:.3f}"),
+           ("masks_s", "{:.1f}")]
+
+
+def compare(scene: Path, workdir: Path, gt_cameras: Path | None) -> dict:
+    """Calibrate ``scene`` with its masks and with them hidden; the row of the table."""
+    given_out = workdir / f"{scene.name}_given"
+    given = calibrate_scene(scene, given_out, CalibrationConfig(use_cache=False, masks="given"), progress=False)
+    hidden = workdir / f"{scene.name}_hidden"
+    shutil.copytree(scene / "images", hidden / "images")
+    tic = time.perf_counter()
+    est = calibrate_scene(hidden, None, CalibrationConfig(use_cache=False), progress=False)
+    elapsed = time.perf_counter() - tic
+    ref_masks = load_frames(scene, cache_dir=given_out).masks
+    est_masks = np.stack([np.asarray(_read_png(p)) > 0 for p in sorted((hidden / "sc4dgs" / "masks").glob("*.png"))])
+    pose = camera_metrics(read_cameras(est.transforms_path), read_cameras(given.transforms_path))
+    row = {"iou": mask_iou(est_masks, ref_masks), "moving_pct": 100 * ref_masks.mean(),
+           "est_moving_pct": 100 * est_masks.mean(), "motion": f"{given.motion}/{est.motion}",
+           "focal_given": given.focal_px, "focal_est": est.focal_px, "err_px_given": given.mean_error_px,
+           "err_px_est": est.mean_error_px, "pose_ate_pct": 100 * pose.ate_relative,
+           "pose_rot_deg": pose.rotation_error_deg_median, "masks_s": est.timings_s.get("masks", float("nan")),
+           "total_s": elapsed}
+    if gt_cameras is not None:
+        gt = read_cameras(gt_cameras)
+        for key, result in (("given", given), ("est", est)):
+            m = camera_metrics(read_cameras(result.transforms_path), gt)
+            row.update({f"gt_focal_err_pct_{key}": 100 * m.focal_relative_error, f"gt_ate_pct_{key}": 100 * m.ate_relative,
+                        f"gt_rot_deg_{key}": m.rotation_error_deg_median})
+    return row
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
+def table_markdown(rows: list[dict]) -> str:
+    lines = ["| " + " | ".join(c for c, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for row in rows:
+        cells = [fmt.format(row[c]) if c in row and row[c] is not None else "-" for c, fmt in COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--width", type=int, default=240)
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--no-davis", action="store_true")
+    parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
+    parser.add_argument("--append-results", action="store_true")
+    args = parser.parse_args()
+    console = Console()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-masks-") as tmp:
+        workdir = Path(tmp)
+        jobs = []
+        if not args.no_davis and DAVIS.is_dir():
+            jobs.append(("davis-bmx-trees", DAVIS, None))
+        for seed in args.seeds:
+            for preset, layout, path in SYNTHETIC:
+                name = f"s{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "")
+                jobs.append((name, (preset, layout, path, seed), "synthetic"))
+        for name, source, kind in jobs:
+            if args.only and not any(o in name for o in args.only):
+                continue
+            if kind == "synthetic":
+                preset, layout, path, seed = source
+                config = SynthConfig(preset=preset, layout=layout, object_path=path, width=args.width,
+                                     height=args.width * 3 // 4, num_frames=args.frames, supersample=1, seed=seed)
+                scene = generate_scene(config, workdir / name, show_progress=False)
+                row = compare(scene, workdir, scene / "gt_transforms.json")
+            else:
+                scene = workdir / name
+                shutil.copytree(source, scene)
+                row = compare(scene, workdir, None)
+            row["scene"] = name
+            rows.append(row)
+            console.print(f"{name}: IoU {row['iou']:.3f}, focal {row['focal_given']:.1f} -> {row['focal_est']:.1f}")
+    table = Table(*[c for c, _ in COLUMNS])
+    for row in rows:
+        table.add_row(*[fmt.format(row[c]) if c in row else "-" for c, fmt in COLUMNS])
+    console.print(table)
+    if args.append_results:
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        note = (f"{stamp}, CPU {platform.machine()}, {os.cpu_count()} cores (shared with other jobs), "
+                f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '-')}; `bench/bench_masks.py --seeds "
+                f"{' '.join(map(str, args.seeds))}`: synthetic {args.width}x{args.width * 3 // 4}, {args.frames} frames, "
+                "supersample 1 (seeds not used for tuning: the estimator was tuned on seed 0). given = calibration with "
+                "the scene's masks, est = masks hidden and estimated; iou = estimated vs given masks over all pixels; "
+                "pose_* = estimated-mask cameras vs given-mask cameras after Sim3 alignment; gt_* = vs the "
+                "generator's cameras.")
+        text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+        block = f"{note}\n\n{table_markdown(rows)}\n"
+        if HEADING in text:
+            text = text.replace(HEADING + "\n", f"{HEADING}\n\n{block}", 1)
+        else:
+            text = text.rstrip("\n") + f"\n\n{HEADING}\n\n{block}"
+        RESULTS.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,33 @@
+"""Mask settings: every bad value is refused up front, naming the option as the command line spells it."""
+
+from __future__ import annotations
+
+import pytest
+
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.errors import InputError
+from sc4dgs_ns.masks.config import MaskEstimatorConfig
+
+
+def test_defaults_validate():
+    CalibrationConfig().validate()
+    assert CalibrationConfig().masks == "auto"
+
+
+@pytest.mark.parametrize("field, value, flag", [
+    ("flow_gap_frames", 0, "--config.masks-estimator.flow-gap-frames"),
+    ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
+    ("residual_sigmas", float("nan"), "--config.masks-estimator.residual-sigmas"),
+    ("weak_fraction", 1.5, "--config.masks-estimator.weak-fraction"),
+    ("max_inverse_depth_factor", 0.5, "--config.masks-estimator.max-inverse-depth-factor"),
+    ("temporal_window", 3, "--config.masks-estimator.temporal-window"),
+])
+def test_bad_estimator_settings_name_the_option(field, value, flag):
+    config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
+    with pytest.raises(InputError, match=f"^{flag} "):
+        config.validate()
+
+
+def test_bad_mask_mode_names_the_option():
+    with pytest.raises(InputError, match="^--config.masks 'sometimes': must be auto, given or none"):
+        CalibrationConfig(masks="sometimes").validate()

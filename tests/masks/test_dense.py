@@ -1,0 +1,77 @@
+"""Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
+camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
+from sc4dgs_ns.masks.dense import background_residual_px, clean_mask, fill_holes, warp_by_flow
+
+H, W, F = 60, 80, 70.0
+K = intrinsics_matrix(F, F, W / 2, H / 2)
+
+
+def _rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _exact_flow(depth: np.ndarray, w2c_j: np.ndarray) -> np.ndarray:
+    """Flow [H, W, 2] of static points at ``depth`` [H, W] seen by camera i = identity, then camera j."""
+    uv = pixel_centres(H, W).reshape(-1, 2)
+    rays = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T
+    X = rays * depth.reshape(-1, 1)
+    cam = X @ w2c_j[:3, :3].T + w2c_j[:3, 3]
+    proj = cam[:, :2] / cam[:, 2:] * F + K[:2, 2]
+    return (proj - uv).reshape(H, W, 2)
+
+
+@pytest.mark.parametrize("translation", [np.array([0.3, 0.05, 0.1]), np.zeros(3)])
+def test_static_flow_has_no_residual_and_motion_does(translation):
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(2.0, 5.0, (H, W))
+    w2c_j = make_w2c(_rotation_y(0.05), translation)
+    flow = _exact_flow(depth, w2c_j)
+    residual = background_residual_px(flow, np.eye(4), w2c_j, K, max_inverse_depth=1.0 / 1.5)
+    assert residual.max() < 1e-6
+    moved = flow.copy()
+    moved[20:30, 30:40] += [0.0, 4.0]  # a patch moving down by 4 px (across the horizontal epipolar lines)
+    residual = background_residual_px(moved, np.eye(4), w2c_j, K, max_inverse_depth=1.0 / 1.5)
+    assert residual[:20].max() < 1e-6
+    assert residual[20:30, 30:40].min() > 3.0
+
+
+def test_points_nearer_than_the_static_range_are_moving():
+    w2c_j = make_w2c(np.eye(3), np.array([0.3, 0.0, 0.0]))
+    flow = _exact_flow(np.full((H, W), 0.5), w2c_j)  # 0.5 m: nearer than the nearest static 1.5 m
+    residual = background_residual_px(flow, np.eye(4), w2c_j, K, max_inverse_depth=1.0 / 1.5)
+    assert residual.min() > 0.3 * F * (1 / 0.5 - 1 / 1.5) - 1e-6  # the parallax beyond the allowed one
+
+
+def test_fill_holes_and_clean_mask():
+    ring = np.zeros((H, W), bool)
+    ring[10:30, 10:30] = True
+    ring[15:25, 15:25] = False
+    assert fill_holes(ring)[15:25, 15:25].all() and fill_holes(ring).sum() == 400
+    residual = np.zeros((H, W))
+    residual[10:20, 10:20] = 2.0  # seeded, weak
+    residual[40:50, 10:20] = 2.0  # unseeded, weak: dropped
+    residual[40:55, 50:70] = 5.0  # unseeded, strong and large: kept
+    residual[20:24, 10:20] = 0.8  # above the weak fraction, connected to the seeded region: grown into
+    residual[2, 2] = 9.0  # a speck: opened away
+    known = np.ones((H, W), bool)
+    mask = clean_mask(residual, known, 1.0, 0.6, np.array([[15.5, 15.5]]), min_area_px=100)
+    assert mask[10:24, 10:20].all() and mask[40:55, 50:70].all()
+    assert not mask[40:50, 10:20].any() and not mask[2, 2]
+    assert mask.sum() == 14 * 10 + 15 * 20
+
+
+def test_warp_by_flow_moves_a_mask_with_the_flow():
+    mask = np.zeros((H, W), np.float32)
+    mask[20:30, 20:30] = 1
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[..., 0] = 5.0  # frame j content is 5 px to the right of frame i's
+    seen_from_i = warp_by_flow(mask, flow)
+    assert seen_from_i[20:30, 15:25].min() == 1 and seen_from_i.sum() == mask.sum()

@@ -1,0 +1,49 @@
+"""Moving-track flags: two-view residuals and reprojection residuals under known cameras separate tracks that move
+by themselves from static ones (near or at infinity), for a translating and a rotating camera."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geometry_fixtures import FOCAL, HEIGHT, WIDTH, tracks
+from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores, sampson_px, transfer_px
+
+
+@pytest.mark.parametrize("translate", [True, False])
+def test_epipolar_scores_flag_the_moving_tracks(translate):
+    ids, uv, moving, _ = tracks(translate=translate)
+    scores = epipolar_scores(ids, uv, ids.shape[1], gap=3)
+    flags, threshold = flag_outliers(scores, sigmas=5.0, min_px=0.5)
+    assert threshold >= 0.5
+    assert flags[moving].mean() >= 0.8  # a few move along their epipolar lines
+    assert not flags[~moving].any()
+
+
+@pytest.mark.parametrize("translate", [True, False])
+def test_reprojection_scores_flag_the_moving_tracks_and_keep_far_points(translate):
+    ids, uv, moving, w2c = tracks(translate=translate)
+    errors = reprojection_scores(ids, uv, ids.shape[1], w2c, FOCAL, WIDTH / 2, HEIGHT / 2)
+    assert np.nanmax(errors[~moving]) < 0.2  # 0.05 px noise: static near and far points fit
+    flags, threshold = flag_outliers(errors, 5.0, 0.5, reference=~moving)
+    assert threshold == 0.5 and not flags[~moving].any()
+    assert flags[moving].mean() >= 0.8  # a straight motion may look like a static point at another depth
+
+
+def test_reprojection_scores_nan_for_a_track_seen_once():
+    ids, uv, _, w2c = tracks(num_frames=4)
+    ids[1:, 0] = -1
+    errors = reprojection_scores(ids, uv, ids.shape[1], w2c, FOCAL, WIDTH / 2, HEIGHT / 2)
+    assert np.isnan(errors[0]) and np.isfinite(errors[1:]).all()
+
+
+def test_two_view_residuals_are_zero_on_their_model():
+    rng = np.random.default_rng(1)
+    a = rng.uniform(0, 300, (20, 2))
+    H = np.array([[1.01, 0.02, 3.0], [-0.01, 0.99, -2.0], [1e-5, 2e-5, 1.0]])
+    ah = np.concatenate([a, np.ones((20, 1))], 1) @ H.T
+    b = ah[:, :2] / ah[:, 2:]
+    assert transfer_px(H, a, b).max() < 1e-9
+    F = np.array([[0.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # sideways translation: horizontal epipolar lines
+    assert sampson_px(F, a, a + [5.0, 0.0]).max() < 1e-9
+    assert np.allclose(sampson_px(F, a, a + [0.0, 3.0]), 3.0 / np.sqrt(2))  # split between the two views
