@@ -96,7 +96,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
     parser.add_argument("--append-results", action="store_true")
     args = parser.parse_args()
-    console = Console()
+    console = Console(width=300)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-masks-") as tmp:
         workdir = Path(tmp)

@@ -24,16 +24,22 @@ class MaskEstimatorConfig:
     """Frame gap of the pairs whose fundamental matrix / homography (MAGSAC) screens the tracks first."""
     epipolar_sigmas: float = 5.0
     """A track whose median epipolar (or homography) residual exceeds this many robust noise sigmas is moving."""
+    epipolar_min_px: float = 2.0
+    """Floor of the two-view threshold (pixels): only the clear cases are flagged before calibrating (two views
+    cannot see a motion along the epipolar lines, and a homography leaves a little parallax unexplained)."""
     calibration_rounds: int = 2
     """Calibrate on the confident-static tracks, flag the tracks the cameras do not explain, repeat this often."""
     residual_sigmas: float = 5.0
     """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
     sigmas of the static tracks' errors is moving."""
     min_residual_px: float = 0.5
-    """Floor of both track thresholds (pixels)."""
+    """Floor of the reprojection threshold (pixels)."""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
-    double_gap: bool = False
+    rotation_compensated: bool = True
+    """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
+    the parallax and what moves)."""
+    double_gap: bool = True
     """Also compare each frame with the frames 2 x flow_gap_frames away (slow objects) and keep the larger
     residual, each in units of its own threshold."""
     flow_sigmas: float = 4.0
@@ -42,7 +48,9 @@ class MaskEstimatorConfig:
     min_flow_residual_px: float = 1.0
     """Floor of the dense threshold (pixels)."""
     weak_fraction: float = 0.6
-    """Moving regions grow into the connected pixels above this fraction of the threshold (hysteresis)."""
+    """Moving regions grow into the connected pixels above this fraction of the threshold (hysteresis)..."""
+    grow_fraction: float = 0.03
+    """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
     max_inverse_depth_factor: float = 1.5
@@ -52,13 +60,13 @@ class MaskEstimatorConfig:
     3x the threshold."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
-    dilation_px: int = 1
+    dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
     def validate(self, prefix: str = "--config.masks-estimator.") -> None:
         """Raise :class:`InputError` naming the first setting that cannot work."""
-        positive = ("epipolar_sigmas", "residual_sigmas", "min_residual_px", "flow_sigmas", "min_flow_residual_px",
-                    "flow_fb_threshold_px")
+        positive = ("epipolar_sigmas", "epipolar_min_px", "residual_sigmas", "min_residual_px", "flow_sigmas",
+                    "min_flow_residual_px", "flow_fb_threshold_px")
         checks = [
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
@@ -69,6 +77,7 @@ class MaskEstimatorConfig:
             (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",
              "must be in [0, 1]"),
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),
+            (_finite(self.grow_fraction) and 0 <= self.grow_fraction <= 1, "grow_fraction", "must be in [0, 1]"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
         ]

@@ -31,6 +31,33 @@ def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
     return dis.calc(grey_a, grey_b, None)
 
 
+PIXEL_TO_OPENCV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
+"""Project pixel coordinates (top-left centre at 0.5) -> OpenCV's (top-left centre at 0)."""
+
+
+def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Flow ``[H, W, 2]`` from frame i to frame j and where it is reliable ``[H, W]`` bool (forward-backward
+    consistent, landing inside frame j).
+
+    With ``homography`` ``[3, 3]`` (project pixels of i -> j, e.g. the camera rotation's ``K R K^-1``) frame j is
+    first warped onto frame i by it, so that the flow only has to find what the rotation does not explain (smaller
+    displacements, more accurate flow), and the flow returned is the composition.
+    """
+    h, w = grey_i.shape
+    H_cv = np.eye(3) if homography is None else PIXEL_TO_OPENCV @ homography @ np.linalg.inv(PIXEL_TO_OPENCV)
+    warped = grey_j if homography is None else cv2.warpPerspective(
+        grey_j, H_cv, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    residual_flow = dense_flow(grey_i, warped)  # [H, W, 2] in frame i's coordinates
+    reliable = forward_backward_px(residual_flow, dense_flow(warped, grey_i)) <= fb_threshold_px
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    start = np.stack([gx + residual_flow[..., 0], gy + residual_flow[..., 1], np.ones_like(gx)], -1) @ H_cv.T
+    target = start[..., :2] / np.where(np.abs(start[..., 2:]) < 1e-12, 1e-12, start[..., 2:])  # [H, W, 2]
+    inside = (target[..., 0] >= 0) & (target[..., 0] <= w - 1) & (target[..., 1] >= 0) & (target[..., 1] <= h - 1)
+    flow = np.stack([target[..., 0] - gx, target[..., 1] - gy], -1).astype(np.float32)
+    return flow, reliable & inside
+
+
 def warp_by_flow(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """``image`` ``[H, W, ...]`` of frame j sampled at ``x + flow(x)`` (``flow`` ``[H, W, 2]`` from frame i to j):
     frame j's values seen from frame i (bilinear, border replicated)."""
@@ -88,12 +115,13 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
 
 
 def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, weak_fraction: float,
-               seeds_xy: np.ndarray, min_area_px: float) -> np.ndarray:
+               seeds_xy: np.ndarray, min_area_px: float, grow_px: int) -> np.ndarray:
     """Background residuals ``residual`` ``[H, W]`` (pixels; ``known`` ``[H, W]`` bool where the flow is reliable)
     -> the regions that are moving. Pixels above ``threshold_px``, opened (3x3), are split into connected
     components, each kept if it holds one of ``seeds_xy`` ``[S, 2]`` (flagged tracks on this frame, pixel
     convention) or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown
-    by hysteresis into the connected pixels above ``weak_fraction`` x the threshold; holes filled."""
+    by hysteresis into the connected pixels above ``weak_fraction`` x the threshold at most ``grow_px`` away;
+    holes filled."""
     kernel = np.ones((3, 3), np.uint8)
     moving = known & (residual > threshold_px)
     opened = cv2.morphologyEx(moving.astype(np.uint8), cv2.MORPH_OPEN, kernel)
@@ -116,7 +144,9 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
             keep[label] = True
     keep[0] = False
     strong = keep[labels]
-    weak = (known & (residual > weak_fraction * threshold_px)) | strong
+    reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
+    near = cv2.dilate(strong.astype(np.uint8), reach).astype(bool)
+    weak = (known & near & (residual > weak_fraction * threshold_px)) | strong
     count, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
     grown = np.zeros(count, bool)
     grown[np.unique(labels[strong])] = True
@@ -142,11 +172,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
     gap = max(1, min(config.flow_gap_frames, n - 1))
-    flows: dict[tuple[int, int], np.ndarray] = {}
+    flows: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
-    def flow(i: int, j: int) -> np.ndarray:
+    def flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
         if (i, j) not in flows:
-            flows[(i, j)] = dense_flow(greys[i], greys[j])
+            rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
+            homography = K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
+            flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
     def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,13 +187,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         sums, counts = np.zeros((h, w)), np.zeros((h, w))
         for j in (i - step, i + step):
             if 0 <= j < n:
-                f_ij = flow(i, j)
-                reliable = forward_backward_px(f_ij, flow(j, i)) <= config.flow_fb_threshold_px
+                f_ij, reliable = flow(i, j)
                 r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
                 sums += np.where(reliable, np.minimum(r, 1e6), 0.0)
                 counts += reliable
         return sums / np.maximum(counts, 1), counts > 0
 
+    grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
     raw = np.zeros((n, h, w), bool)
     thresholds, occluded = [], []
     steps = [gap] + ([2 * gap] if config.double_gap and 2 * gap < n else [])
@@ -176,7 +208,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             thresholds.append(threshold)
         nearby_seeds = np.concatenate([seeds_xy[j] for j in range(max(0, i - gap), min(n, i + gap + 1))])
         raw[i] = clean_mask(scaled, known, 1.0, config.weak_fraction, nearby_seeds.reshape(-1, 2),
-                            config.min_area_fraction * h * w)
+                            config.min_area_fraction * h * w, grow_px)
         occluded.append(float(1 - known.mean()))
         if progress is not None:
             progress()
@@ -187,7 +219,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             votes = [raw[i].astype(np.float32)]
             for j in (i - gap, i + gap):
                 if 0 <= j < n:
-                    votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)))
+                    votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
             masks[i] = np.mean(votes, axis=0) >= 0.5
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1

@@ -68,7 +68,7 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
     tic = time.perf_counter()
     num_tracks = int(tracks["num_points"])
     scores = epipolar_scores(tracks["point_ids"], tracks["points_2d"], num_tracks, settings.epipolar_gap_frames)
-    moving, epipolar_threshold = flag_outliers(scores, settings.epipolar_sigmas, settings.min_residual_px)
+    moving, epipolar_threshold = flag_outliers(scores, settings.epipolar_sigmas, settings.epipolar_min_px)
     stats = {"num_tracks": num_tracks, "epipolar_flagged": int(moving.sum()),
              "epipolar_threshold_px": epipolar_threshold, "rounds": []}
     timings["epipolar"] = time.perf_counter() - tic

@@ -62,7 +62,7 @@ def test_fill_holes_and_clean_mask():
     residual[20:24, 10:20] = 0.8  # above the weak fraction, connected to the seeded region: grown into
     residual[2, 2] = 9.0  # a speck: opened away
     known = np.ones((H, W), bool)
-    mask = clean_mask(residual, known, 1.0, 0.6, np.array([[15.5, 15.5]]), min_area_px=100)
+    mask = clean_mask(residual, known, 1.0, 0.6, np.array([[15.5, 15.5]]), min_area_px=100, grow_px=6)
     assert mask[10:24, 10:20].all() and mask[40:55, 50:70].all()
     assert not mask[40:50, 10:20].any() and not mask[2, 2]
     assert mask.sum() == 14 * 10 + 15 * 20
