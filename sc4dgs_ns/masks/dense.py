@@ -115,11 +115,12 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
 
 
 def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, weak_fraction: float,
-               seeds_xy: np.ndarray, min_area_px: float, grow_px: int) -> np.ndarray:
+               seeds_xy: np.ndarray, min_area_px: float, grow_px: int,
+               seed_mask: np.ndarray | None = None) -> np.ndarray:
     """Background residuals ``residual`` ``[H, W]`` (pixels; ``known`` ``[H, W]`` bool where the flow is reliable)
     -> the regions that are moving. Pixels above ``threshold_px``, opened (3x3), are split into connected
     components, each kept if it holds one of ``seeds_xy`` ``[S, 2]`` (flagged tracks on this frame, pixel
-    convention) or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown
+    convention) or a pixel of ``seed_mask`` ``[H, W]`` bool (a neighbouring frame's mask carried here) or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown
     by hysteresis into the connected pixels above ``weak_fraction`` x the threshold at most ``grow_px`` away;
     holes filled."""
     kernel = np.ones((3, 3), np.uint8)
@@ -138,6 +139,8 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
         seeded[rows, cols] = 1
         seeded = cv2.dilate(seeded, np.ones((5, 5), np.uint8)).astype(bool)
         keep[np.unique(labels[seeded & (labels > 0)])] = True
+    if seed_mask is not None:
+        keep[np.unique(labels[seed_mask & (labels > 0)])] = True
     areas = np.bincount(labels.ravel(), minlength=count)
     for label in np.flatnonzero((areas >= max(min_area_px, 1)) & ~keep):
         if label > 0 and np.median(residual[labels == label]) >= 3 * threshold_px:
@@ -194,24 +197,32 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return sums / np.maximum(counts, 1), counts > 0
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
-    raw = np.zeros((n, h, w), bool)
-    thresholds, occluded = [], []
+    scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the larger of the two gaps
+    known = np.zeros((n, h, w), bool)
+    thresholds = []
     steps = [gap] + ([2 * gap] if config.double_gap and 2 * gap < n else [])
     for i in range(n):
-        scaled, known = np.zeros((h, w)), np.zeros((h, w), bool)
-        for step in steps:  # residual in units of its threshold, the larger of the two gaps
+        for step in steps:
             residual, reliable = residual_at(i, step)
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
-            scaled = np.maximum(scaled, np.where(reliable, residual / threshold, 0.0))
-            known |= reliable
+            scaled[i] = np.maximum(scaled[i], np.where(reliable, residual / threshold, 0.0))
+            known[i] |= reliable
             thresholds.append(threshold)
-        nearby_seeds = np.concatenate([seeds_xy[j] for j in range(max(0, i - gap), min(n, i + gap + 1))])
-        raw[i] = clean_mask(scaled, known, 1.0, config.weak_fraction, nearby_seeds.reshape(-1, 2),
-                            config.min_area_fraction * h * w, grow_px)
-        occluded.append(float(1 - known.mean()))
         if progress is not None:
             progress()
+    erode = np.ones((5, 5), np.uint8)
+    raw = np.zeros((n, h, w), bool)
+    for sweep, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):  # forward, then backward
+        for i in sweep:  # a region is also seeded by the mask of the frame gap before (after), carried by the flow
+            carried = None
+            j = i + back
+            if 0 <= j < n and raw[j].any():
+                warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
+                carried = cv2.erode(warped.astype(np.uint8), erode).astype(bool)
+            nearby = np.concatenate([seeds_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))])
+            raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
+                                 config.min_area_fraction * h * w, grow_px, carried)
     masks = raw
     if config.temporal_window and n > 1:
         masks = np.zeros_like(raw)
@@ -226,4 +237,4 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
         masks = np.stack([cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
-                   "occluded_fraction_mean": float(np.mean(occluded))}
+                   "occluded_fraction_mean": float(1 - known.mean())}
