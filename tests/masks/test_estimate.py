@@ -1,0 +1,86 @@
+"""Acceptance of the automatic motion masks (issue 10) on generated scenes, seed 7 (the estimator was tuned on
+seed 0): mask IoU against the generator's masks, and the calibration with estimated masks against the one with the
+given masks."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
+from sc4dgs_ns.calib.pipeline import calibrate_scene
+from sc4dgs_ns.frames import load_frames
+from sc4dgs_ns.masks.estimate import drop_tracks, estimate_masks
+from sc4dgs_ns.masks.output import mask_iou
+from sc4dgs_ns.synth.config import SynthConfig
+from sc4dgs_ns.synth.generate import generate_scene
+from sc4dgs_ns.synth.ground_truth import load_ground_truth
+
+SEED = 7
+
+
+def _scene(tmp_path_factory, preset: str, layout: str):
+    config = SynthConfig(preset=preset, layout=layout, width=240, height=180, num_frames=30, supersample=1,
+                         seed=SEED)
+    return generate_scene(config, tmp_path_factory.mktemp(f"{preset}-{layout}") / "scene", show_progress=False)
+
+
+@pytest.mark.parametrize("preset, layout, measured", [
+    ("orbit", "room", 0.751), ("rotate", "room", 0.755), ("orbit", "box_room", 0.777), ("orbit", "facade", 0.715),
+])
+def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):
+    """IoU >= 0.7 over all pixels (measured values in the parameters; the distant layout misses it: 0.26, the
+    near pillar in front of a 40 m background is flagged, see bench/RESULTS.md)."""
+    scene = _scene(tmp_path_factory, preset, layout)
+    frames = load_frames(scene, cache_dir=scene.parent / "out")
+    estimated = estimate_masks(frames, CalibrationConfig())
+    assert estimated.masks.shape == frames.masks.shape and estimated.masks.dtype == bool
+    assert mask_iou(estimated.masks, frames.masks) >= 0.7
+    assert estimated.stats["moving_tracks"] > 0 and len(estimated.stats["rounds"]) >= 1
+
+
+def test_drop_tracks_renumbers_compactly():
+    ids = np.array([[0, 1, 2, -1], [2, 1, -1, -1]], np.int32)
+    xy = np.arange(16, dtype=np.float32).reshape(2, 4, 2)
+    out, kept = drop_tracks({"point_ids": ids, "points_2d": xy, "num_points": 3},
+                            np.array([False, True, False]))
+    assert out["num_points"] == 2 and kept.tolist() == [0, 2]
+    assert out["point_ids"].tolist() == [[0, -1, 1, -1], [1, -1, -1, -1]]
+    assert (out["points_2d"][0, 1] == -1).all() and (out["points_2d"][0, 2] == xy[0, 2]).all()
+
+
+def test_a_static_scene_gets_no_masks(tmp_path):
+    """No moving object: almost nothing is flagged (the masks must not eat a static scene)."""
+    config = SynthConfig(preset="orbit", width=160, height=120, num_frames=16, supersample=1, num_objects=0,
+                         seed=SEED)
+    frames = load_frames(generate_scene(config, tmp_path / "scene", show_progress=False), cache_dir=tmp_path / "o")
+    assert estimate_masks(frames, CalibrationConfig()).masks.mean() < 0.005
+
+
+SLACK = {"focal": 0.0025, "ate": 0.00125, "rotation_deg": 0.075}
+"""A quarter of the acceptance targets of tests/calib/panel.py (focal 1 %, ATE 0.5 %, rotation 0.3 deg): errors of
+the given-mask calibration are often 0.01 % or less, where a ratio means nothing."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset, layout", [("orbit", "room"), ("rotate", "room"), ("orbit", "box_room"),
+                                            ("orbit", "facade"), ("orbit", "distant")])
+def test_calibration_with_estimated_masks_is_as_good(tmp_path_factory, preset, layout):
+    """Error with estimated masks <= 1.5 x the error with the given masks (+ :data:`SLACK`)."""
+    scene = _scene(tmp_path_factory, preset, layout)
+    gt = load_ground_truth(scene).cameras
+    given = calibrate_scene(scene, scene.parent / "given", CalibrationConfig(masks="given"), progress=False)
+    hidden = scene.parent / "hidden"
+    shutil.copytree(scene / "images", hidden / "images")
+    estimated = calibrate_scene(hidden, None, CalibrationConfig(), progress=False)
+    assert estimated.motion == given.motion
+    m_given = camera_metrics(read_cameras(given.transforms_path), gt)
+    m_est = camera_metrics(read_cameras(estimated.transforms_path), gt)
+    assert m_est.focal_relative_error <= 1.5 * m_given.focal_relative_error + SLACK["focal"]
+    assert m_est.rotation_error_deg_median <= 1.5 * m_given.rotation_error_deg_median + SLACK["rotation_deg"]
+    if given.motion == "translating":
+        assert m_est.ate_relative <= 1.5 * m_given.ate_relative + SLACK["ate"]
+
