@@ -39,9 +39,9 @@ class MaskEstimatorConfig:
     rotation_compensated: bool = True
     """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
     the parallax and what moves)."""
-    double_gap: bool = True
-    """Also compare each frame with the frames 2 x flow_gap_frames away (slow objects) and keep the larger
-    residual, each in units of its own threshold."""
+    flow_gap_levels: int = 2
+    """Also compare each frame with the frames 2, 4, ... x flow_gap_frames away (this many gaps in all: slow
+    objects show over longer gaps) and keep the largest residual, each in units of its own threshold."""
     flow_sigmas: float = 4.0
     """A pixel is moving where its flow misses the calibrated cameras' prediction (any depth in front of the
     camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
@@ -71,6 +71,7 @@ class MaskEstimatorConfig:
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
             *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,
              "max_inverse_depth_factor", "must be >= 1"),

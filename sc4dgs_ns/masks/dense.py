@@ -197,10 +197,10 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return sums / np.maximum(counts, 1), counts > 0
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
-    scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the larger of the two gaps
+    scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
     known = np.zeros((n, h, w), bool)
     thresholds = []
-    steps = [gap] + ([2 * gap] if config.double_gap and 2 * gap < n else [])
+    steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
         for step in steps:
             residual, reliable = residual_at(i, step)
