@@ -347,14 +347,6 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
             frames = replace(frames, masks=estimated.masks)
             masks_summary.update(estimated.stats)
             timings["masks"] = time.perf_counter() - tic
-        if frames.masks is not None:
-            written_masks = write_masks(output_dir, frames.rgb, frames.masks, frames.names)
-            per_frame = frames.masks.reshape(len(frames), -1).mean(1)
-            masks_summary.update(moving_fraction_mean=float(per_frame.mean()),
-                                 frames_with_motion=int((per_frame > 0).sum()))
-        else:
-            remove_masks(output_dir)
-            written_masks = []
         tic = time.perf_counter()
         points = extract_structural_points(frames, config.spe, progress=progress)
         points.save(output_dir / TRACKS_FILE)
@@ -365,6 +357,14 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
                                    source=str(output_dir / TRACKS_FILE))
         timings["calibrate"] = time.perf_counter() - tic
         converted = [p for p in file_paths if not p.startswith("..") and not Path(p).is_absolute()]
+        written_masks = []
+        if frames.masks is not None:  # written after SPE: a run stopped before them leaves a mixture, never cached
+            written_masks = write_masks(output_dir, frames.rgb, frames.masks, frames.names)
+            per_frame = frames.masks.reshape(len(frames), -1).mean(1)
+            masks_summary.update(moving_fraction_mean=float(per_frame.mean()),
+                                 frames_with_motion=int((per_frame > 0).sum()))
+        else:
+            remove_masks(output_dir)
         return write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths, list(frames.names),
                              frames.times, frames.rgb, config, reference, timings, cache_key,
                              recorded_inputs=[*SPE_OUTPUTS, *converted, *written_masks], masks=masks_summary)

@@ -23,7 +23,7 @@ NO_FFMPEG_PATH = os.pathsep.join(d for d in os.environ["PATH"].split(os.pathsep)
 """PATH without any ffmpeg (so that putting the bundled one there would show; other tests may have added it)."""
 DISCOVERY_MODULES = {"sc4dgs_ns", "sc4dgs_ns.ns", "sc4dgs_ns.ns.dataparser", "sc4dgs_ns.calib",
                      "sc4dgs_ns.calib.config", "sc4dgs_ns.spe", "sc4dgs_ns.spe.config", "sc4dgs_ns.errors",
-                     "sc4dgs_ns.compat"}
+                     "sc4dgs_ns.compat", "sc4dgs_ns.masks", "sc4dgs_ns.masks.config"}
 """Everything of ours that importing the DataParser (nerfstudio's dataparser discovery) may load: no solver."""
 NERFSTUDIO_DATAPARSER_IMPORTS = ("nerfstudio.cameras.cameras", "nerfstudio.data.dataparsers.base_dataparser",
                                  "nerfstudio.data.scene_box", "nerfstudio.plugins.registry_dataparser")
