@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import sys
@@ -52,6 +53,17 @@ def run_ours(scene_dir: Path, workdir: Path) -> dict:
             "_metrics": m, "_registered": registered}
 
 
+def colmap_result(scene_dir: Path, workdir: Path, rerun: bool) -> dict:
+    """pycolmap on the scene (colmap_baseline.run_colmap), its row kept in ``<workdir>/<scene>_colmap.json`` and
+    reused unless ``rerun`` (COLMAP is the slow half of the panel and does not change with our code)."""
+    cached = workdir / f"{scene_dir.name}_colmap.json"
+    if cached.exists() and not rerun:
+        return json.loads(cached.read_text())
+    row = cb.run_colmap(scene_dir, workdir)
+    cached.write_text(json.dumps(row))
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs=2, default=[300, 308], help="first and last+1 seed")
@@ -59,6 +71,7 @@ def main() -> None:
     parser.add_argument("--max-frames", type=int, default=120)
     parser.add_argument("--only", nargs="+", default=None, help="run only the scenes whose name contains one of these")
     parser.add_argument("--no-colmap", action="store_true")
+    parser.add_argument("--rerun-colmap", action="store_true", help="ignore the COLMAP rows kept in the workdir")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_bench_panel"))
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
@@ -81,7 +94,7 @@ def main() -> None:
         except InputError as error:  # e.g. SPE keeps too few points in some frame of a tiny image
             row.update(model="error", reg=0, **{"pass": str(error).split(": ", 1)[-1][:80]})
         if not args.no_colmap:
-            col = cb.run_colmap(folder, args.workdir)
+            col = colmap_result(folder, args.workdir, args.rerun_colmap)
             row.update(colmap_reg=col.get("registered", 0), colmap_focal_err_pct=col.get("focal_err_pct"),
                        colmap_ate_pct=col.get("ate_pct"), colmap_rot_err_deg=col.get("rot_err_med_deg"),
                        colmap_time_s=col.get("time_s"))
