@@ -98,6 +98,9 @@ class SolverConfig:
     """Rotation-dominant video: weight pulling translations towards 0 in the final bundle adjustment."""
     outlier_px: float = 3.0
     """Observations above max(this, 3 x median) reprojection error are dropped before the final adjustment."""
+    track_outlier_factor: float = 10.0
+    """Whole tracks whose mean reprojection error exceeds this many times the median track's are dropped before
+    the final adjustment (points sliding along edges)."""
     loss: str = "cauchy"
     """Robust loss of the final bundle adjustment: huber, cauchy or l2."""
     loss_scale_px: float = 1.0
@@ -147,6 +150,8 @@ class SolverConfig:
             (_finite(self.rotation_translation_prior) and self.rotation_translation_prior >= 0,
              "rotation_translation_prior", "must be >= 0"),
             (_finite(self.outlier_px) and self.outlier_px > 0, "outlier_px", "must be > 0"),
+            (_finite(self.track_outlier_factor) and self.track_outlier_factor >= 1, "track_outlier_factor",
+             "must be >= 1"),
             (self.loss in LOSSES, "loss", f"must be one of {', '.join(LOSSES)}"),
             (_finite(self.loss_scale_px) and self.loss_scale_px > 0, "loss_scale_px", "must be > 0"),
             (_finite(self.min_loss_scale_px) and 0 < self.min_loss_scale_px <= self.loss_scale_px,

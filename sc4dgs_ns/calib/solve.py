@@ -103,7 +103,7 @@ def _final_adjust(rec: Reconstruction, obs: Observations, valid: np.ndarray, con
         inlier = valid[obs.point] & (err < max(config.outlier_px, 3 * median)) & (z > 0)
         count = np.bincount(obs.point[inlier], minlength=obs.num_points)
         track_err = np.bincount(obs.point[inlier], weights=err[inlier], minlength=obs.num_points) / np.maximum(count, 1)
-        good_track = track_err <= 3 * np.median(track_err[count > 0])
+        good_track = track_err <= config.track_outlier_factor * np.median(track_err[count > 0])
         inlier &= good_track[obs.point]
         scale = max(config.min_loss_scale_px, min(config.loss_scale_px, 1.5 * median))
     rec, report = bundle_adjust(rec, obs.subset(inlier), options(scale))
