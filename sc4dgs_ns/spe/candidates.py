@@ -34,6 +34,15 @@ def dilate_mask(mask: np.ndarray, radius_px: int) -> np.ndarray:
     return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
 
 
+def contrast_thresholds(rgb: np.ndarray, quantile: float, ratio: float) -> tuple[float, float]:
+    """Canny thresholds (low, high) relative to a frame's contrast: high = the ``quantile`` of the grey image's
+    gradient magnitude as Canny measures it (L1 norm of the 3 x 3 Sobel), low = ``ratio`` x high."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    magnitude = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)) + np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3))
+    high = float(np.quantile(magnitude, quantile))
+    return ratio * high, high
+
+
 def structural_candidates(
     rgb: np.ndarray,
     moving: Optional[np.ndarray],

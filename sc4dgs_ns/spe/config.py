@@ -38,6 +38,10 @@ class SpeConfig:
     """Canny hysteresis low threshold (grey levels 0..255)."""
     canny_high: float = 150.0
     """Canny hysteresis high threshold (grey levels 0..255)."""
+    canny_adaptive_quantile: float = 0.8
+    """A frame whose Canny edges give fewer candidates than a full pool (low contrast, blur) is searched again with
+    thresholds relative to its own contrast where they are lower: the high one at this quantile of its gradient
+    magnitude, the low one in the canny_low / canny_high ratio (1: off)."""
     mask_dilation_px: int = 5
     """The motion mask is grown by this radius (pixels) before removing candidates and checking credits."""
     border_px: int = 8
@@ -59,6 +63,10 @@ class SpeConfig:
     lk_min_ncc: float = 0.95
     """Lucas-Kanade: a point is dropped when its patch matches the first observation with a normalised
     cross-correlation below this (occlusion, appearance change)."""
+    lk_guided_below: float = 0.5
+    """Lucas-Kanade: when a frame step keeps fewer than this fraction of its points (a displacement beyond the
+    pyramid's reach: wide baselines, fast pans), all are tracked again from the prediction of the homography of
+    SIFT matches between the two frames (0: off)."""
     tracker: Literal["lucas-kanade", "cotracker-onnx"] = "lucas-kanade"
     """Point tracker: pyramidal Lucas-Kanade (CPU, offline) or CoTracker exported to ONNX
     (docs/cotracker_onnx.md)."""
@@ -91,6 +99,7 @@ class SpeConfig:
              f"must be in [1, points_per_frame={self.points_per_frame}]"),
             (self.maxfilter_window >= 1 and self.maxfilter_window % 2 == 1, "maxfilter_window", "must be odd and >= 1"),
             (0 <= self.canny_low <= self.canny_high, "canny_low", "must be in [0, canny_high]"),
+            (0 < self.canny_adaptive_quantile <= 1, "canny_adaptive_quantile", "must be in (0, 1]"),
             (self.mask_dilation_px >= 0, "mask_dilation_px", "must be >= 0"),
             (self.border_px >= 0, "border_px", "must be >= 0"),
             (self.min_distance_px >= 0, "min_distance_px", "must be >= 0"),
@@ -100,6 +109,7 @@ class SpeConfig:
             (self.lk_pyramid_levels >= 0, "lk_pyramid_levels", "must be >= 0"),
             (0 <= self.lk_min_corner_ratio <= 1, "lk_min_corner_ratio", "must be in [0, 1]"),
             (-1 <= self.lk_min_ncc <= 1, "lk_min_ncc", "must be in [-1, 1]"),
+            (0 <= self.lk_guided_below <= 1, "lk_guided_below", "must be in [0, 1]"),
             (self.onnx_overlap >= 1, "onnx_overlap", "must be >= 1"),
             (self.reid_max_gap >= 1, "reid_max_gap", "must be >= 1"),
             (self.reid_epipolar_px > 0, "reid_epipolar_px", "must be > 0"),

@@ -25,7 +25,7 @@ from rich.progress import track as progress_track
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
-from sc4dgs_ns.spe.candidates import dilate_mask, structural_candidates
+from sc4dgs_ns.spe.candidates import contrast_thresholds, dilate_mask, structural_candidates
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 from sc4dgs_ns.spe.reidentify import (ReidOptions, Sightings, first_patches, grey_and_gradients,
                                       on_epipolar_lines, reidentify)
@@ -183,6 +183,13 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
         need = min(num, tau - int(count[i]))
         candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i], config.canny_low,
                                            config.canny_high, config.maxfilter_window, config.border_px)
+        if len(candidates) < need * config.candidate_pool_factor and config.canny_adaptive_quantile < 1:
+            low, high = contrast_thresholds(frames.rgb[i], config.canny_adaptive_quantile,
+                                            config.canny_low / max(config.canny_high, 1e-9))
+            if high < config.canny_high:
+                candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i],
+                                                   min(low, config.canny_low), high, config.maxfilter_window,
+                                                   config.border_px)
         if len(candidates) == 0:
             no_candidates.append(frames.names[i])
             continue

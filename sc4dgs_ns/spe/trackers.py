@@ -4,6 +4,7 @@ long videos."""
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Optional, Protocol
 
@@ -128,10 +129,61 @@ def _weighted_ncc(a: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarr
     return np.where(denom > 1e-9, (w * da * db).sum(axis=1) / np.maximum(denom, 1e-9), 0.0)
 
 
+class FrameMotion:
+    """Homographies between frames from SIFT matches (OpenCV; Lowe's ratio test, RANSAC), with the features of the
+    frames met so far kept by content: the global motion that seeds Lucas-Kanade across displacements its pyramid
+    cannot reach (one frame per camera position, fast pans)."""
+
+    def __init__(self, ratio: float = 0.8, ransac_px: float = 3.0, min_matches: int = 12, keep: int = 64) -> None:
+        self.ratio, self.ransac_px, self.min_matches, self.keep = ratio, ransac_px, min_matches, keep
+        self.sift = cv2.SIFT_create()
+        self.matcher = cv2.BFMatcher(cv2.NORM_L2)
+        self.features: dict[bytes, tuple[np.ndarray, Optional[np.ndarray]]] = {}
+
+    def _features(self, grey: np.ndarray) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        key = hashlib.blake2b(grey.tobytes(), digest_size=16).digest()
+        if key not in self.features:
+            if len(self.features) >= self.keep:
+                self.features.pop(next(iter(self.features)))
+            keypoints, descriptors = self.sift.detectAndCompute(grey, None)
+            self.features[key] = (np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2), descriptors)
+        return self.features[key]
+
+    def homography(self, grey0: np.ndarray, grey1: np.ndarray) -> Optional[np.ndarray]:
+        """``[3, 3]`` OpenCV-pixel homography from ``grey0`` to ``grey1`` ``[H, W]`` uint8, or None (too few
+        matches)."""
+        xy0, d0 = self._features(grey0)
+        xy1, d1 = self._features(grey1)
+        if d0 is None or d1 is None or len(d0) < self.min_matches or len(d1) < 2:
+            return None
+        pairs = [m for m in self.matcher.knnMatch(d0, d1, k=2)
+                 if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        if len(pairs) < self.min_matches:
+            return None
+        src = xy0[[m[0].queryIdx for m in pairs]]
+        dst = xy1[[m[0].trainIdx for m in pairs]]
+        H, inliers = cv2.findHomography(src, dst, cv2.RANSAC, self.ransac_px)
+        if H is None or int(inliers.sum()) < self.min_matches:
+            return None
+        return H
+
+
+def homography_jacobian(H: np.ndarray, xy_cv: np.ndarray) -> np.ndarray:
+    """``[P, 2, 2]`` derivative of the homography ``H`` ``[3, 3]`` at the points ``[P, 2]`` (OpenCV pixels)."""
+    p = np.concatenate([xy_cv, np.ones((len(xy_cv), 1))], 1) @ H.T  # [P, 3]
+    w = p[:, 2:3]
+    return (H[None, :2, :2] - (p[:, :2, None] / w[..., None]) * H[None, 2:3, :2]) / w[..., None]
+
+
 class LucasKanadeTracker:
     """Pyramidal Lucas-Kanade (OpenCV) from frame to frame, each step refined by fitting an affine warp of the
     point's patch from its query frame (Shi-Tomasi style), which removes the drift and the bias that a plain
     translation model picks up when the patch rotates or scales.
+
+    When a step keeps fewer than ``guided_below`` of its points (a displacement beyond the pyramid's reach), all of
+    them are tracked again from the position and warp that the homography of SIFT matches between the two frames
+    predicts (:class:`FrameMotion`), with the same checks: the few that the plain flow kept across such a motion are
+    often false matches on repeated texture.
 
     A point is invisible from its query frame on when its patch does not constrain both directions (a plain edge or a
     flat area: smaller structure-tensor eigenvalue below ``min_eigen`` or below ``min_corner_ratio`` times the larger);
@@ -143,7 +195,7 @@ class LucasKanadeTracker:
     def __init__(self, window_px: int = 21, pyramid_levels: int = 3, fb_threshold_px: float = 1.0,
                  min_corner_ratio: float = 0.15, min_eigen: float = 4.0, min_ncc: float = 0.95,
                  affine_prior: float = 1.0, max_refine_shift_px: float = 1.0, max_iterations: int = 30,
-                 epsilon_px: float = 0.01) -> None:
+                 epsilon_px: float = 0.01, guided_below: float = 0.5) -> None:
         self.window_px = window_px
         self.pyramid_levels = pyramid_levels
         self.fb_threshold_px = fb_threshold_px
@@ -153,6 +205,8 @@ class LucasKanadeTracker:
         self.affine_prior = affine_prior
         self.max_refine_shift_px = max_refine_shift_px
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, max_iterations, epsilon_px)
+        self.guided_below = guided_below
+        self.motion = FrameMotion() if guided_below > 0 else None
         self.offsets = patch_offsets(window_px // 2)  # [S, 2]
         sigma = window_px / 4
         self.weights = np.exp(-(self.offsets ** 2).sum(-1) / (2 * sigma * sigma)).astype(np.float64)  # [S]
@@ -166,12 +220,35 @@ class LucasKanadeTracker:
         eig_min, eig_max = half_trace - spread, half_trace + spread  # [P] structure tensor eigenvalues
         return (eig_min >= self.min_eigen) & (eig_min >= self.min_corner_ratio * eig_max)
 
-    def _flow(self, grey0: np.ndarray, grey1: np.ndarray, xy_cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """OpenCV-convention points ``[P, 2]`` in ``grey0`` -> positions ``[P, 2]`` in ``grey1`` and ok ``[P]``."""
+    def _flow(self, grey0: np.ndarray, grey1: np.ndarray, xy_cv: np.ndarray,
+              guess_cv: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV-convention points ``[P, 2]`` in ``grey0`` -> positions ``[P, 2]`` in ``grey1`` and ok ``[P]``
+        (starting from ``guess_cv`` ``[P, 2]`` when given)."""
+        guess = None if guess_cv is None else guess_cv.reshape(-1, 1, 2).astype(np.float32).copy()
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            grey0, grey1, xy_cv.reshape(-1, 1, 2).astype(np.float32), None,
-            winSize=(self.window_px, self.window_px), maxLevel=self.pyramid_levels, criteria=self.criteria)
+            grey0, grey1, xy_cv.reshape(-1, 1, 2).astype(np.float32), guess,
+            winSize=(self.window_px, self.window_px), maxLevel=self.pyramid_levels, criteria=self.criteria,
+            flags=0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW)
         return moved.reshape(-1, 2), status.reshape(-1).astype(bool)
+
+    def _step(self, grey0: np.ndarray, grey1: np.ndarray, image1: np.ndarray, template: np.ndarray,
+              start_cv: np.ndarray, affine: np.ndarray, H: Optional[np.ndarray] = None):
+        """One frame step of points ``[P, 2]`` (OpenCV pixels) with warps ``[P, 2, 2]``: flow (from the homography
+        ``H``'s prediction when given), forward-backward check, patch fit -> positions, warps, ok ``[P]``."""
+        guess = back_guess = None
+        if H is not None:
+            guess = cv2.perspectiveTransform(start_cv.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+            affine = homography_jacobian(H, start_cv) @ affine
+        fwd, ok_fwd = self._flow(grey0, grey1, start_cv, guess)
+        if H is not None:
+            back_guess = cv2.perspectiveTransform(fwd.reshape(-1, 1, 2).astype(np.float64),
+                                                  np.linalg.inv(H)).reshape(-1, 2)
+        back, ok_back = self._flow(grey1, grey0, fwd, back_guess)
+        ok = ok_fwd & ok_back & (np.linalg.norm(back - start_cv, axis=-1) <= self.fb_threshold_px)
+        refined, refined_affine, ncc = refine_affine(image1, template, fwd, affine, self.offsets, self.weights,
+                                                     self.affine_prior)
+        ok &= (ncc >= self.min_ncc) & (np.linalg.norm(refined - fwd, axis=-1) <= self.max_refine_shift_px)
+        return refined, refined_affine, ok
 
     def track(self, frames_rgb: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         frame_index = _check_queries(frames_rgb, queries)
@@ -214,12 +291,13 @@ class LucasKanadeTracker:
             if idx.size == 0:
                 continue
             start_cv = to_opencv_pixels(pos[idx])
-            fwd, ok_fwd = self._flow(frame(t)[0], frame(t + 1)[0], start_cv)
-            back, ok_back = self._flow(frame(t + 1)[0], frame(t)[0], fwd)
-            ok = ok_fwd & ok_back & (np.linalg.norm(back - start_cv, axis=-1) <= self.fb_threshold_px)
-            refined, refined_affine, ncc = refine_affine(frame(t + 1)[1], template[idx], fwd, affine[idx],
-                                                         self.offsets, self.weights, self.affine_prior)
-            ok &= (ncc >= self.min_ncc) & (np.linalg.norm(refined - fwd, axis=-1) <= self.max_refine_shift_px)
+            (grey0, _), (grey1, image1) = frame(t), frame(t + 1)
+            refined, refined_affine, ok = self._step(grey0, grey1, image1, template[idx], start_cv, affine[idx])
+            if self.motion is not None and ok.mean() < self.guided_below:
+                H = self.motion.homography(grey0, grey1)
+                if H is not None:  # the plain flow's survivors may be false matches on repeated texture: redo all
+                    refined, refined_affine, ok = self._step(grey0, grey1, image1, template[idx], start_cv,
+                                                             affine[idx], H)
             moved = from_opencv_pixels(refined).astype(np.float32)
             ok &= _inside(moved, width, height)
             pos[idx[ok]] = moved[ok]
@@ -339,4 +417,4 @@ def make_tracker(config: SpeConfig) -> Tracker:
         return OnnxCoTracker(config.onnx_model, window=config.onnx_window, overlap=config.onnx_overlap)
     return LucasKanadeTracker(window_px=config.lk_window_px, pyramid_levels=config.lk_pyramid_levels,
                               fb_threshold_px=config.fb_threshold_px, min_corner_ratio=config.lk_min_corner_ratio,
-                              min_ncc=config.lk_min_ncc)
+                              min_ncc=config.lk_min_ncc, guided_below=config.lk_guided_below)

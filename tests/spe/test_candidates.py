@@ -46,3 +46,18 @@ def test_mask_and_border_remove_candidates() -> None:
 
 def test_flat_image_has_no_candidates() -> None:
     assert structural_candidates(np.full((50, 60, 3), 90, np.uint8), None, 50, 150, 7, 4).shape == (0, 2)
+
+
+def test_contrast_thresholds_find_edges_in_a_faint_frame() -> None:
+    """A low-contrast, soft frame (a tenth of the contrast) has almost no Canny edges at the fixed thresholds; the
+    thresholds relative to its own contrast find about as many candidates as the full-contrast frame."""
+    from sc4dgs_ns.spe.candidates import contrast_thresholds
+
+    rgb = blob_texture(120, 160, seed=2)
+    faint = (128 + (rgb.astype(np.float32) - 128) * 0.1).astype(np.uint8)
+    full = structural_candidates(rgb, None, 50, 150, window=7, border_px=4)
+    fixed = structural_candidates(faint, None, 50, 150, window=7, border_px=4)
+    low, high = contrast_thresholds(faint, 0.8, 1 / 3)
+    assert high < 150 and np.isclose(low, high / 3)
+    adaptive = structural_candidates(faint, None, low, high, window=7, border_px=4)
+    assert len(fixed) < 0.2 * len(full) and len(adaptive) > 0.5 * len(full)

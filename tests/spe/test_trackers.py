@@ -182,3 +182,34 @@ def test_make_tracker(tmp_path: Path) -> None:
     assert isinstance(tracker, OnnxCoTracker) and tracker.overlap == 3
     with pytest.raises(InputError, match="--onnx-model"):
         make_tracker(SpeConfig(tracker="cotracker-onnx"))
+
+
+def _warped_pair(height: int, width: int, H: np.ndarray, seed: int = 4) -> np.ndarray:
+    """``[2, H, W, 3]``: a texture and the same texture under the homography ``H`` (OpenCV pixels)."""
+    import cv2
+
+    img = blob_texture(height, width, seed=seed, num_shapes=int(300 * height * width / 19200))
+    return np.stack([img, cv2.warpPerspective(img, H, (width, height), flags=cv2.INTER_CUBIC)])
+
+
+def test_lk_follows_a_displacement_beyond_the_pyramid_with_the_feature_homography() -> None:
+    """One frame per camera position: a 90 px shift with a 4 degree roll and 5 % zoom, beyond the pyramid's reach.
+    The plain flow loses the points (or lands on look-alikes); the SIFT homography seeds it to sub-pixel."""
+    import cv2
+
+    angle = np.radians(4.0)
+    H = np.array([[1.05 * np.cos(angle), -1.05 * np.sin(angle), 90.0],
+                  [1.05 * np.sin(angle), 1.05 * np.cos(angle), -10.0], [0.0, 0.0, 1.0]])
+    video = _warped_pair(240, 320, H)
+    xy = structural_candidates(video[0], None, 50, 150, 7, 12)
+    expected = cv2.perspectiveTransform((xy - 0.5).reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2) + 0.5
+    in_view = (expected > 12).all(1) & (expected < [320 - 12, 240 - 12]).all(1)
+    xy, expected = xy[in_view], expected[in_view]
+    plain_tracks, plain_visible = LucasKanadeTracker(guided_below=0).track(video, _queries(0, xy))
+    plain_right = np.linalg.norm(plain_tracks[1] - expected, axis=-1) < 0.5
+    tracks, visible = LucasKanadeTracker().track(video, _queries(0, xy))
+    errors = np.linalg.norm(tracks[1] - expected, axis=-1)[visible[1]]
+    print(f"trackable {visible[0].sum()}, plain flow right {(plain_visible[1] & plain_right).sum()}, "
+          f"guided kept {visible[1].sum()}, median error {np.median(errors):.3f} px, max {errors.max():.3f} px")
+    assert (plain_visible[1] & plain_right).sum() < 0.3 * visible[0].sum()
+    assert visible[1].sum() > 0.6 * visible[0].sum() and np.median(errors) < 0.05 and errors.max() < 0.5
