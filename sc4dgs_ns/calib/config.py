@@ -216,7 +216,9 @@ class CalibrationConfig:
     paper: PaperConfig = field(default_factory=PaperConfig)
     """Paper-mode settings."""
     min_points_per_frame: int = 8
-    """A frame with fewer tracked structural points than this cannot be calibrated (input error naming it)."""
+    """A frame with fewer tracked structural points than this is left out of the calibration and then registered on
+    its own points or, with too few, interpolated between its neighbours (the warning names it); when that is half
+    the frames or more, or in paper mode, it is an input error naming them."""
     use_cache: bool = True
     """Return the previous result when the frames, masks and config are unchanged."""
     reference: Optional[Path] = None

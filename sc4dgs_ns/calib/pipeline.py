@@ -28,7 +28,7 @@ from sc4dgs_ns.calib.initialise import tracks_to_observations
 from sc4dgs_ns.calib.metrics import camera_metrics, match_frames, read_cameras
 from sc4dgs_ns.calib.config import (CACHE_VERSION, CALIBRATION_FILE, COLMAP_DIR, PLY_FILE, POINTS_FILE,
                                     TRACKS_FILE, TRAJECTORY_FILE, TRANSFORMS_FILE, CalibrationConfig)
-from sc4dgs_ns.calib.solve import SolveResult, solve
+from sc4dgs_ns.calib.solve import SolveResult, solve_sparse_frames
 from sc4dgs_ns.cameras_io import CameraSet, read_transforms_json, write_transforms_json
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.io_utils import (ensure_writable_dir, output_lock, remove_stale_temps, save_npz_atomic,
@@ -100,8 +100,9 @@ def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False
         raise InputError(f"{source}: missing {', '.join(missing)}; it is not an SPE tracks.npz (re-run sc4dgs-spe)")
     width, height = (int(v) for v in np.asarray(tracks["image_size"]).ravel()[:2])
     names = [str(n) for n in tracks["frame_names"]] if "frame_names" in tracks else None
+    poor_frames_ok = config.mode == "default"  # the default solver registers them after the others
     obs = tracks_to_observations(tracks["points_2d"], tracks["point_ids"], int(tracks["num_points"]), names,
-                                 config.min_points_per_frame, source=source)
+                                 0 if poor_frames_ok else config.min_points_per_frame, source=source)
     if config.mode == "paper":
         from sc4dgs_ns.calib.paper import paper_solve  # torch: imported only when paper mode runs
 
@@ -120,13 +121,15 @@ def solve_tracks(tracks: dict, config: CalibrationConfig, progress: bool = False
 
             console = Console()
             with console.status(f"self-calibrating {obs.num_frames} frames (default mode)"):
-                result = solve(obs, width, height, config.solver)
+                result = solve_sparse_frames(obs, width, height, config.solver, config.min_points_per_frame, names,
+                                             source)
             tried = ", ".join(dict.fromkeys(m["model"] for m in result.models))
             console.print(f"camera model: {result.motion} (fitted: {tried}; scores in calibration.json)")
             if result.warning:
                 console.print(f"[yellow]warning:[/yellow] {result.warning}")
         else:
-            result = solve(obs, width, height, config.solver)
+            result = solve_sparse_frames(obs, width, height, config.solver, config.min_points_per_frame, names,
+                                         source)
     else:
         raise InputError(f"--mode: unknown mode {config.mode!r}; use default or paper")
     return result, obs

@@ -482,3 +482,90 @@ def _static_result(obs: Observations, width: int, height: int, config: SolverCon
                                 f"identity and the focal ({focal:.1f} px = {config.static_focal_factor} x width) is "
                                 f"unobservable, so it is a nominal value" + (f"; {why}" if why else "")),
                        timings_s=timings, models=models or [], warning=warning)
+
+
+def _rotation_from_rays(rays_cam: np.ndarray, dirs_world: np.ndarray) -> np.ndarray:
+    """World-to-camera rotation ``[3, 3]`` that best turns unit directions ``dirs_world`` ``[K, 3]`` into the unit
+    rays ``rays_cam`` ``[K, 3]`` (Kabsch)."""
+    u, _, vt = np.linalg.svd(rays_cam.T @ dirs_world)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _register_sparse_frame(part: SolveResult, w2c_start: np.ndarray, uv: np.ndarray,
+                           ids: np.ndarray) -> np.ndarray | None:
+    """World-to-camera ``[4, 4]`` of one frame from its few observations ``uv`` [k, 2] of points ``ids`` [k] in the
+    calibration ``part``, from ``w2c_start`` [4, 4]: PnP (4 points at least) for a translating camera, the rotation
+    of its rays (2 at least) for a rotating one; None with too few points."""
+    known = part.point_valid[ids]
+    uv, ids = uv[known], ids[known]
+    rays = np.concatenate([(uv - [part.cx, part.cy]) / part.focal_px, np.ones((len(uv), 1))], 1)  # [k, 3]
+    if part.motion == "rotation" and len(ids) >= 2:
+        dirs = part.points[ids] / np.linalg.norm(part.points[ids], axis=1, keepdims=True)
+        R = _rotation_from_rays(rays / np.linalg.norm(rays, axis=1, keepdims=True), dirs)
+        return make_w2c(R[None], np.zeros((1, 3)))[0]
+    if part.motion == "translating" and len(ids) >= 4:
+        import cv2
+
+        rvec, tvec = cv2.Rodrigues(w2c_start[:3, :3])[0], w2c_start[:3, 3].reshape(3, 1).copy()
+        ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(part.points[ids]), np.ascontiguousarray(rays[:, :2]),
+                                      np.eye(3), None, rvec, tvec, useExtrinsicGuess=True,
+                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        if ok and np.isfinite(tvec).all():
+            return make_w2c(cv2.Rodrigues(rvec)[0][None], tvec.reshape(1, 3))[0]
+    return None
+
+
+def solve_sparse_frames(obs: Observations, width: int, height: int, config: SolverConfig, min_points: int,
+                        frame_names: list[str] | None = None, source: str = "tracks.npz") -> SolveResult:
+    """:func:`solve` on the frames with at least ``min_points`` observations; each other frame is then registered
+    on its own points (PnP on the calibrated points when the camera translates, the rotation of its rays when it
+    rotates) or, with too few, gets the pose interpolated between its neighbours, and the warning names them. When
+    fewer than half the frames (or 3) have enough points, an :class:`InputError` names the poor frames."""
+    counts = np.bincount(obs.frame, minlength=obs.num_frames)
+    poor = counts < min_points
+    names = [frame_names[i] if frame_names is not None else str(i) for i in np.flatnonzero(poor)]
+    shown = ", ".join(names[:10]) + (f" and {len(names) - 10} more" if len(names) > 10 else "")
+    if not poor.any():
+        return solve(obs, width, height, config)
+    good = np.flatnonzero(~poor)
+    if len(good) < max(3, obs.num_frames / 2):
+        raise InputError(f"{source}: {len(names)} frame(s) have fewer than {min_points} tracked structural points "
+                         f"({shown}); remove these frames (texture-less or fully masked) or loosen the SPE "
+                         "thresholds")
+    fmap = -np.ones(obs.num_frames, np.int64)
+    fmap[good] = np.arange(len(good))
+    in_good = fmap[obs.frame] >= 0
+    sub = obs.subset(in_good)
+    sub = Observations(fmap[sub.frame], sub.point, sub.uv, len(good), obs.num_points)
+    part = solve(sub, width, height, config)
+    R, t = np.repeat(np.eye(3)[None], obs.num_frames, 0), np.zeros((obs.num_frames, 3))
+    R[good], t[good] = part.w2c[:, :3, :3], part.w2c[:, :3, 3]
+    rec = Reconstruction(R, t, part.points, part.focal_px, part.k1, part.cx, part.cy)
+    _interpolate_poses(rec, ~poor)
+    w2c = make_w2c(rec.R, rec.t)
+    registered = []
+    for i in np.flatnonzero(poor):
+        mine = obs.frame == i
+        pose = _register_sparse_frame(part, w2c[i], obs.uv[mine], obs.point[mine])
+        if pose is not None:
+            w2c[i] = pose
+            registered.append(i)
+    part.w2c = w2c
+    err = np.zeros(len(obs.frame))
+    err[in_good] = part.obs_error_px
+    inlier = np.zeros(len(obs.frame), bool)
+    inlier[in_good] = part.obs_inlier
+    rec = Reconstruction(w2c[:, :3, :3], w2c[:, :3, 3], part.points, part.focal_px, part.k1, part.cx, part.cy)
+    uv, z = project(rec, obs)
+    own = ~in_good & part.point_valid[obs.point]
+    err[~in_good] = np.linalg.norm(uv - obs.uv, axis=1)[~in_good]
+    inlier[own] = (err[own] < config.outlier_px) & (z[own] > 0)
+    how = (f"{len(registered)} registered on their own points, {len(names) - len(registered)} interpolated "
+           "between their neighbours" if part.motion != "static" else "static camera: identity poses")
+    note = (f"{len(names)} frame(s) have fewer than {min_points} tracked structural points ({shown}): calibrated "
+            f"without them, then {how}")
+    part.obs_error_px, part.obs_inlier = err, inlier
+    part.message = f"{part.message}; {note}"
+    part.warning = "; ".join(w for w in (part.warning, note) if w)
+    return part

@@ -7,9 +7,9 @@ import pytest
 
 from sc4dgs_ns.calib.export import camera_set
 from sc4dgs_ns.calib.initialise import tracks_to_observations
-from sc4dgs_ns.calib.metrics import camera_metrics
+from sc4dgs_ns.calib.metrics import align_cameras, camera_metrics, rotation_angle_deg
 from sc4dgs_ns.calib.config import SolverConfig
-from sc4dgs_ns.calib.solve import solve
+from sc4dgs_ns.calib.solve import solve, solve_sparse_frames
 from sc4dgs_ns.errors import InputError
 
 from synthetic_tracks import make_tracks
@@ -98,3 +98,37 @@ def test_model_score_counts_parameters_and_caps_outliers():
     assert fits[0].residual_term == pytest.approx(fits[1].residual_term)
     assert fits[1].score - fits[0].score == pytest.approx(np.log(2000) * (fits[1].num_params - fits[0].num_params))
     assert fits[0].residual_term == pytest.approx(990 * 2 * np.log(2) + 10 * 9.0)  # sigma^2 = median e^2 / 2 ln 2
+
+
+@pytest.mark.parametrize("kind", ["orbit", "rotate"])
+def test_frames_with_few_points_are_registered_after_the_others(kind):
+    """Frame 3 keeps 5 points (of its longest tracks) and frame 7 one: the clip is calibrated without them, frame 3 is then registered on
+    its own points and frame 7 interpolated, and the warning names both (measured, noise 0.3 px: frame 3 within
+    0.73 deg and 1.1 % of the extent by PnP on 5 points, frame 7 within 0.24 deg; the others about 0.2 deg)."""
+    st = make_tracks(kind, 20, seed=2)
+    point_ids = st.point_ids.copy()
+    track_length = np.bincount(point_ids[point_ids >= 0], minlength=st.num_points)
+    longest = np.argsort(-np.where(point_ids[3] >= 0, track_length[point_ids[3]], -1))
+    point_ids[3, longest[5:]], point_ids[7, 1:] = -1, -1
+    names = [f"frame_{i:03d}" for i in range(20)]
+    obs = tracks_to_observations(st.points_2d, point_ids, st.num_points, names, min_points_per_frame=0)
+    result = solve_sparse_frames(obs, st.width, st.height, SolverConfig(), 8, names)
+    assert "frame_003, frame_007" in result.warning and "1 registered on their own points, 1 interpolated" in \
+        result.warning
+    aligned = align_cameras(np.linalg.inv(result.w2c), np.linalg.inv(st.w2c))[0]  # [N, 4, 4] c2w
+    ref = np.linalg.inv(st.w2c)
+    rotation_deg = rotation_angle_deg(np.swapaxes(aligned[:, :3, :3], 1, 2) @ ref[:, :3, :3])
+    extent = np.ptp(ref[:, :3, 3], axis=0).max()
+    position = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1) / extent
+    assert rotation_deg[3] < 1.0 and rotation_deg[7] < 1.0 and np.median(rotation_deg) < 0.3
+    if kind == "orbit":
+        assert position[3] < 0.02 and position[7] < 0.005
+
+
+def test_most_frames_with_few_points_is_an_input_error():
+    st = make_tracks("orbit", 20, seed=2)
+    point_ids = st.point_ids.copy()
+    point_ids[:11, 5:] = -1
+    obs = tracks_to_observations(st.points_2d, point_ids, st.num_points, min_points_per_frame=0)
+    with pytest.raises(InputError, match="11 frame"):
+        solve_sparse_frames(obs, st.width, st.height, SolverConfig(), 8)
