@@ -39,9 +39,9 @@ class SpeConfig:
     canny_high: float = 150.0
     """Canny hysteresis high threshold (grey levels 0..255)."""
     canny_adaptive_quantile: float = 0.8
-    """A frame whose Canny edges give fewer candidates than a full pool (low contrast, blur) is searched again with
-    thresholds relative to its own contrast where they are lower: the high one at this quantile of its gradient
-    magnitude, the low one in the canny_low / canny_high ratio (1: off)."""
+    """A frame whose Canny edges give fewer candidates than a full pool (low contrast, blur) fills the pool with the
+    candidates of thresholds relative to its own contrast where they are lower: the high one at this quantile of
+    its gradient magnitude, the low one in the canny_low / canny_high ratio (1: off)."""
     mask_dilation_px: int = 5
     """The motion mask is grown by this radius (pixels) before removing candidates and checking credits."""
     border_px: int = 8

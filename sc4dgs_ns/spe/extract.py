@@ -3,7 +3,8 @@
 Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
-mask) are drawn at random (seeded), spaced by ``min_distance_px``, kept only if they survive into the next frame,
+mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``), kept only if they survive into the next frame,
 and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
 or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
@@ -181,27 +182,29 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
             if count[i] >= num:
                 continue
         need = min(num, tau - int(count[i]))
-        candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i], config.canny_low,
-                                           config.canny_high, config.maxfilter_window, config.border_px)
-        if len(candidates) < need * config.candidate_pool_factor and config.canny_adaptive_quantile < 1:
+        mask_i = None if moving is None else moving[i]
+        candidates = structural_candidates(frames.rgb[i], mask_i, config.canny_low, config.canny_high,
+                                           config.maxfilter_window, config.border_px)
+        existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
+        wanted = need * config.candidate_pool_factor
+        pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, rng)
+        if len(pool) < wanted and config.canny_adaptive_quantile < 1:  # fill up with the frame's fainter edges
             low, high = contrast_thresholds(frames.rgb[i], config.canny_adaptive_quantile,
                                             config.canny_low / max(config.canny_high, 1e-9))
             if high < config.canny_high:
-                candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i],
-                                                   min(low, config.canny_low), high, config.maxfilter_window,
-                                                   config.border_px)
-        if len(candidates) == 0:
-            no_candidates.append(frames.names[i])
-            continue
-        existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
-        pool = spaced_random_subset(candidates, existing, need * config.candidate_pool_factor,
-                                    config.min_distance_px, rng)
+                faint = structural_candidates(frames.rgb[i], mask_i, min(low, config.canny_low), high,
+                                              config.maxfilter_window, config.border_px)
+                more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
+                                            config.min_distance_px, rng)
+                pool = np.concatenate([pool, more])
         if len(pool) == 0:
+            if len(candidates) == 0:
+                no_candidates.append(frames.names[i])
             continue
         step_tracks, step_visible = tracker.track(frames.rgb[i:i + 2], _queries(pool))
         step_moving = None if moving is None else moving[i:i + 2]
         survives = credit_span(step_tracks, step_visible, step_moving, width, height) >= 2
-        seeds = pool[survives][:need]  # pool order is random
+        seeds = pool[survives][:need]  # the strong edges' candidates first, each set in random order
         if len(seeds) == 0:
             continue
         tracks, visible = tracker.track(frames.rgb[i:], _queries(seeds))
