@@ -4,7 +4,9 @@ default mode (model chosen by fitting) and by pycolmap (colmap_baseline.py), bot
 
     .venv/bin/python bench/bench_panel.py --seeds 300 308 --max-width 640 --max-frames 60
 
-Prints a table and appends it to bench/RESULTS.md under "## Panel (issue 9)".
+Prints a table and appends it to bench/RESULTS.md under "## Panel (issue 9)". For the translating scenes the
+``opt_*`` columns are what our own tracks allow: the robust adjustment of the translating model started from the
+ground truth (cameras, focal, points triangulated from them) on the same tracks, scored the same way.
 """
 
 from __future__ import annotations
@@ -31,14 +33,46 @@ import bench_calibration as bc
 import colmap_baseline as cb
 
 sys.path.insert(0, str(bc.ROOT / "tests" / "calib"))
-from panel import failures, panel  # noqa: E402
+from panel import failures, panel, score  # noqa: E402
 
 HEADING = "## Panel (issue 9)"
 COLUMNS = [("scene", "{}"), ("class", "{}"), ("size", "{}"), ("frames", "{}"), ("focal_px", "{:.0f}"),
            ("model", "{}"), ("reg", "{}"), ("focal_err_pct", "{:.3f}"), ("ate_pct", "{:.3f}"),
+           ("opt_focal_err_pct", "{:.3f}"), ("opt_ate_pct", "{:.3f}"),
            ("rot_err_deg", "{:.3f}"), ("time_s", "{:.1f}"), ("colmap_reg", "{}"), ("colmap_focal_err_pct", "{:.3f}"),
            ("colmap_ate_pct", "{:.3f}"), ("colmap_rot_err_deg", "{:.3f}"), ("colmap_time_s", "{:.1f}"),
            ("pass", "{}")]
+
+
+def optimum_from_ground_truth(scene_dir: Path, tracks_path: Path) -> dict:
+    """Focal error and ATE (%) of the translating model's robust adjustment (solve._fit_translating, three outlier
+    rounds) of the tracks in ``tracks_path``, started from the scene's ground truth: what the tracks allow."""
+    import numpy as np
+
+    from sc4dgs_ns.calib.config import SolverConfig
+    from sc4dgs_ns.calib.initialise import point_table, tracks_to_observations, triangulate
+    from sc4dgs_ns.calib.optimise import Reconstruction
+    from sc4dgs_ns.calib.solve import _fit_translating
+    from sc4dgs_ns.geometry import make_w2c
+    from sc4dgs_ns.synth.ground_truth import load_ground_truth
+
+    data = np.load(tracks_path)
+    width, height = (int(v) for v in data["image_size"])
+    obs = tracks_to_observations(data["points_2d"], data["point_ids"], int(data["num_points"]), None, 0)
+    gt = load_ground_truth(scene_dir)
+    R, t, focal = gt.w2c[:, :3, :3], gt.w2c[:, :3, 3], gt.focal_px
+    table = point_table(obs)
+    v_max = max(len(f) for f, _ in table)
+    frames, rays = np.zeros((len(table), v_max), np.int64), np.zeros((len(table), v_max, 2))
+    seen = np.zeros((len(table), v_max), bool)
+    for k, (f, uv) in enumerate(table):
+        frames[k, : len(f)], rays[k, : len(f)], seen[k, : len(f)] = f, (uv - [width / 2, height / 2]) / focal, True
+    points = triangulate(rays, R[frames], t[frames], seen)
+    rec = Reconstruction(R.copy(), t.copy(), points, focal, 0.0, width / 2, height / 2)
+    fit = _fit_translating(rec, np.isfinite(points).all(1) & (seen.sum(1) >= 2), obs, SolverConfig(),
+                           "ground truth", focal, rounds=3, max_iterations=SolverConfig().final_iterations)
+    m = score(make_w2c(fit.rec.R, fit.rec.t), fit.focal_px, gt.w2c, focal, width, height)
+    return {"opt_focal_err_pct": 100 * m.focal_relative_error, "opt_ate_pct": 100 * m.ate_relative}
 
 
 def run_ours(scene_dir: Path, workdir: Path) -> dict:
@@ -91,6 +125,8 @@ def main() -> None:
             row["pass"] = "; ".join(failures(ours["model"], scene, ours.pop("_metrics"),
                                              ours.pop("_registered"))) or "yes"
             row.update(ours)
+            if scene.motion == "translating":
+                row.update(optimum_from_ground_truth(folder, args.workdir / f"{scene.name}_ours" / "tracks.npz"))
         except InputError as error:  # e.g. SPE keeps too few points in some frame of a tiny image
             row.update(model="error", reg=0, **{"pass": str(error).split(": ", 1)[-1][:80]})
         if not args.no_colmap:
@@ -112,7 +148,9 @@ def main() -> None:
             f"{args.max_width}, frames <= {args.max_frames}, rendered with supersample 1; ours = SPE + default mode "
             "(model chosen by fitting), COLMAP = pycolmap SIFT (masked) + sequential matching + incremental mapping; "
             "errors vs gt_transforms.json after Sim3 alignment on the registered frames (ATE in % of the extent, "
-            "rotation error = median absolute after alignment); pass = the issue-9 targets of the scene's class. "
+            "rotation error = median absolute after alignment); opt_* = the translating model's robust adjustment of "
+            "our tracks started from the ground truth (what the tracks allow); pass = the issue-9 targets of the "
+            "scene's class. "
             "Times are wall seconds on the shared machine: compare only within a row.")
     if not args.no_write:
         bc.HEADING, bc.COLUMNS = HEADING, COLUMNS
