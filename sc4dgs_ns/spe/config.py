@@ -32,6 +32,9 @@ class SpeConfig:
     reseed_threshold: int = 90
     """num: when fewer than this many points survive on a frame, num new ones are seeded there (capped so that the
     frame holds at most tau). With num close to tau every frame keeps about tau points."""
+    points_per_megapixel: float = 400.0
+    """Frames larger than points_per_frame / this megapixels hold proportionally more points: tau and num grow to
+    this many per megapixel (960x540: 207 and 186), as larger images resolve more structure (0: tau and num fixed)."""
     maxfilter_window: int = 7
     """W: a candidate is the maximum of the summed RGB gradient magnitude in its W x W window (pixels, odd)."""
     canny_low: float = 50.0
@@ -100,6 +103,7 @@ class SpeConfig:
             (self.maxfilter_window >= 1 and self.maxfilter_window % 2 == 1, "maxfilter_window", "must be odd and >= 1"),
             (0 <= self.canny_low <= self.canny_high, "canny_low", "must be in [0, canny_high]"),
             (0 < self.canny_adaptive_quantile <= 1, "canny_adaptive_quantile", "must be in (0, 1]"),
+            (self.points_per_megapixel >= 0, "points_per_megapixel", "must be >= 0"),
             (self.mask_dilation_px >= 0, "mask_dilation_px", "must be >= 0"),
             (self.border_px >= 0, "border_px", "must be >= 0"),
             (self.min_distance_px >= 0, "min_distance_px", "must be >= 0"),

@@ -139,13 +139,20 @@ def credit_span(tracks: np.ndarray, visible: np.ndarray, moving: Optional[np.nda
     return np.where(ok.all(axis=0), length, np.argmin(ok, axis=0))
 
 
+def point_budget(config: SpeConfig, width: int, height: int) -> tuple[int, int]:
+    """(tau, num) for frames of ``width`` x ``height`` pixels: ``points_per_frame`` and ``reseed_threshold``, grown
+    in proportion where ``points_per_megapixel`` asks for more."""
+    scale = max(1.0, config.points_per_megapixel * width * height / 1e6 / config.points_per_frame)
+    return int(round(config.points_per_frame * scale)), int(round(config.reseed_threshold * scale))
+
+
 def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Optional[Tracker] = None,
                               progress: bool = True) -> StructuralPoints:
     """Run Algorithm 1 on ``frames`` (see the module docstring)."""
     config.validate()
     tracker = tracker if tracker is not None else make_tracker(config)
     num_frames, width, height = len(frames), frames.width, frames.height
-    tau, num = config.points_per_frame, config.reseed_threshold
+    tau, num = point_budget(config, width, height)
     rng = np.random.default_rng(config.seed)
     moving = None
     if frames.masks is not None:

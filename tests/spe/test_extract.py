@@ -228,3 +228,11 @@ def test_davis_end_to_end(shared_data: Path, tmp_path: Path) -> None:
     assert not frames.masks[frame, uv[:, 1].astype(int), uv[:, 0].astype(int)].any()
     assert (points.counts() >= 50).all() and points.counts().mean() > 80
     assert (np.bincount(ids, minlength=points.num_points) >= 2).all()
+
+
+def test_larger_frames_hold_more_points() -> None:
+    from sc4dgs_ns.spe.extract import point_budget
+
+    assert point_budget(SpeConfig(), 480, 270) == (100, 90)  # below 0.25 megapixels: the paper's tau and num
+    assert point_budget(SpeConfig(), 960, 540) == (207, 186)
+    assert point_budget(SpeConfig(points_per_megapixel=0), 1920, 1080) == (100, 90)
