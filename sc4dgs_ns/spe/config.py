@@ -34,7 +34,7 @@ class SpeConfig:
     frame holds at most tau). With num close to tau every frame keeps about tau points."""
     points_per_megapixel: float = 400.0
     """Frames larger than points_per_frame / this megapixels hold proportionally more points: tau and num grow to
-    this many per megapixel (960x540: 207 and 186), as larger images resolve more structure (0: tau and num fixed)."""
+    this many per megapixel (960x540: 207 and 187), as larger images resolve more structure (0: tau and num fixed)."""
     maxfilter_window: int = 7
     """W: a candidate is the maximum of the summed RGB gradient magnitude in its W x W window (pixels, odd)."""
     canny_low: float = 50.0

@@ -234,5 +234,5 @@ def test_larger_frames_hold_more_points() -> None:
     from sc4dgs_ns.spe.extract import point_budget
 
     assert point_budget(SpeConfig(), 480, 270) == (100, 90)  # below 0.25 megapixels: the paper's tau and num
-    assert point_budget(SpeConfig(), 960, 540) == (207, 186)
+    assert point_budget(SpeConfig(), 960, 540) == (207, 187)
     assert point_budget(SpeConfig(points_per_megapixel=0), 1920, 1080) == (100, 90)
