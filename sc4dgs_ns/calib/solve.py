@@ -338,18 +338,27 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     return fits
 
 
-def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig) -> list[ModelFit]:
+def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig, obs: Observations) -> list[ModelFit]:
     """The fits that may be chosen: a translating fit only when the parallax it explains reaches
     ``config.min_parallax_sigmas`` noise sigmas (in noise units: scale-free). Tracks drift by tens of sigmas over
     their length under a pure rotation (LK on rotating, perspective-distorted patches), and a translating model
     absorbs that drift into depths and small translations; below that parallax the rotation model, whose final
-    adjustment still frees regularised translations, is the better-conditioned estimate. A forced model is always
-    eligible."""
+    adjustment still frees regularised translations, is the better-conditioned estimate. Nor is a fit whose robust
+    adjustment leaves a frame with fewer than 6 inlier observations (or all it has): it does not register every
+    frame, and its score counts only the points it kept. A forced model is always eligible."""
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
+    counts = np.bincount(obs.frame, minlength=obs.num_frames)
     for f in fits:
-        if f.name == "translating" and config.motion == "auto" and f.parallax_px < floor:
+        f.note = ""
+        if config.motion != "auto" or f.name == "static":
+            continue
+        kept = np.bincount(obs.frame[f.inlier], minlength=obs.num_frames)
+        lost = int((kept < np.minimum(counts, 6)).sum())
+        if f.name == "translating" and f.parallax_px < floor:
             f.note = (f"not eligible: parallax {f.parallax_px:.2f} px < {config.min_parallax_sigmas:.0f} noise "
                       f"sigmas ({floor:.2f} px)")
+        elif lost:
+            f.note = f"not eligible: {lost} frame(s) keep fewer than 6 inlier observations"
     return [f for f in fits if not f.note] or fits
 
 
@@ -401,7 +410,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         raise InputError(f"--config.solver.motion {config.motion}: no {config.motion} reconstruction could be "
                          "started from these tracks; use --config.solver.motion auto")
     var = score_fits(fits, config.outlier_sigmas)
-    eligible = _eligible(fits, var, config)
+    eligible = _eligible(fits, var, config, obs)
     best = min(eligible, key=lambda f: f.score)
     if best.name == "translating":  # the screening adjustment, completed
         tic = time.perf_counter()
@@ -409,9 +418,9 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
                                    max_iterations=config.final_iterations)
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         fits = [refined if f is best else f for f in fits]
-        best = refined
         var = score_fits(fits, config.outlier_sigmas)
-        eligible = [f for f in _eligible(fits, var, config) if f is not best] + [best]
+        eligible = _eligible(fits, var, config, obs)
+        best = min(eligible, key=lambda f: f.score)  # the completed fit, unless completing it lost its frames
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)

@@ -132,3 +132,23 @@ def test_most_frames_with_few_points_is_an_input_error():
     obs = tracks_to_observations(st.points_2d, point_ids, st.num_points, min_points_per_frame=0)
     with pytest.raises(InputError, match="11 frame"):
         solve_sparse_frames(obs, st.width, st.height, SolverConfig(), 8)
+
+
+def test_a_fit_that_leaves_a_frame_without_inliers_is_not_eligible():
+    """s508 (hand-held rotate, 640 px): an incremental translating fit kept 42 % of the observations, 7 frames none,
+    and won on score because it counts parameters only for the points it kept; it must not be chosen."""
+    from sc4dgs_ns.calib.optimise import Observations
+    from sc4dgs_ns.calib.solve import ModelFit, _eligible
+
+    frame, point = np.repeat(np.arange(3), 10), np.tile(np.arange(10), 3)
+    obs = Observations(frame, point, np.zeros((30, 2)), 3, 10)
+    everything = np.ones(30, bool)
+
+    def fit(name: str, inlier: np.ndarray) -> ModelFit:
+        return ModelFit(name, "test", None, np.ones(10, bool), inlier, np.zeros(30), 0.0, 100.0, 100.0, 10,
+                        parallax_px=1e3)
+
+    whole, partial = fit("rotation", everything), fit("translating", frame != 2)
+    assert _eligible([whole, partial], 1e-4, SolverConfig(), obs) == [whole]
+    assert "1 frame(s) keep fewer than 6 inlier observations" in partial.note
+    assert _eligible([whole, partial], 1e-4, SolverConfig(motion="translating"), obs) == [whole, partial]
