@@ -32,9 +32,10 @@ class SpeConfig:
     reseed_threshold: int = 90
     """num: when fewer than this many points survive on a frame, num new ones are seeded there (capped so that the
     frame holds at most tau). With num close to tau every frame keeps about tau points."""
-    points_per_megapixel: float = 400.0
+    points_per_megapixel: float = 1000.0
     """Frames larger than points_per_frame / this megapixels hold proportionally more points: tau and num grow to
-    this many per megapixel (960x540: 207 and 187), as larger images resolve more structure (0: tau and num fixed)."""
+    this many per megapixel (640x480: 307 and 276; 960x540: 518 and 467), as larger images resolve more structure
+    (0: tau and num fixed)."""
     maxfilter_window: int = 7
     """W: a candidate is the maximum of the summed RGB gradient magnitude in its W x W window (pixels, odd)."""
     canny_low: float = 50.0

@@ -233,6 +233,6 @@ def test_davis_end_to_end(shared_data: Path, tmp_path: Path) -> None:
 def test_larger_frames_hold_more_points() -> None:
     from sc4dgs_ns.spe.extract import point_budget
 
-    assert point_budget(SpeConfig(), 480, 270) == (100, 90)  # below 0.25 megapixels: the paper's tau and num
-    assert point_budget(SpeConfig(), 960, 540) == (207, 187)
+    assert point_budget(SpeConfig(), 320, 240) == (100, 90)  # below 0.1 megapixels: the paper's tau and num
+    assert point_budget(SpeConfig(), 960, 540) == (518, 467)
     assert point_budget(SpeConfig(points_per_megapixel=0), 1920, 1080) == (100, 90)
