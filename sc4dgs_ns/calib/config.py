@@ -91,8 +91,9 @@ class SolverConfig:
     min_inlier_share: float = 0.5
     """Warn when the chosen model keeps fewer than this fraction of the observations."""
     min_frame_inliers: int = 6
-    """A model registers a frame when at least this many of the frame's observations are its inliers; in auto mode
-    a model that registers fewer frames than another cannot be chosen."""
+    """A model registers a frame when at least this many of the frame's observations (all, when it has fewer) are
+    its inliers; in auto mode a rotation or translating fit that does not register every frame cannot be chosen
+    (unless no fit does)."""
     static_rms_fraction: float = 0.002
     """Skip the translating fits when the static model beats the rotation-only one and its RMS residual is below
     this fraction of the image diagonal."""
@@ -102,6 +103,9 @@ class SolverConfig:
     """Rotation-dominant video: weight pulling translations towards 0 in the final bundle adjustment."""
     outlier_px: float = 3.0
     """Observations above max(this, 3 x median) reprojection error are dropped before the final adjustment."""
+    track_outlier_factor: float = 10.0
+    """Whole tracks whose mean reprojection error exceeds this many times the median track's are dropped before
+    the final adjustment (points sliding along edges)."""
     loss: str = "cauchy"
     """Robust loss of the final bundle adjustment: huber, cauchy or l2."""
     loss_scale_px: float = 1.0
@@ -152,6 +156,8 @@ class SolverConfig:
             (_finite(self.rotation_translation_prior) and self.rotation_translation_prior >= 0,
              "rotation_translation_prior", "must be >= 0"),
             (_finite(self.outlier_px) and self.outlier_px > 0, "outlier_px", "must be > 0"),
+            (_finite(self.track_outlier_factor) and self.track_outlier_factor >= 1, "track_outlier_factor",
+             "must be >= 1"),
             (self.loss in LOSSES, "loss", f"must be one of {', '.join(LOSSES)}"),
             (_finite(self.loss_scale_px) and self.loss_scale_px > 0, "loss_scale_px", "must be > 0"),
             (_finite(self.min_loss_scale_px) and 0 < self.min_loss_scale_px <= self.loss_scale_px,
@@ -222,7 +228,9 @@ class CalibrationConfig:
     masks_estimator: MaskEstimatorConfig = field(default_factory=MaskEstimatorConfig)
     """Settings of the motion-mask estimation (masks=auto without masks/)."""
     min_points_per_frame: int = 8
-    """A frame with fewer tracked structural points than this cannot be calibrated (input error naming it)."""
+    """A frame with fewer tracked structural points than this is left out of the calibration and then registered on
+    its own points or, with too few, interpolated between its neighbours (the warning names it); when that is half
+    the frames or more, or in paper mode, it is an input error naming them."""
     use_cache: bool = True
     """Return the previous result when the frames, masks and config are unchanged."""
     reference: Optional[Path] = None

@@ -103,7 +103,7 @@ def _final_adjust(rec: Reconstruction, obs: Observations, valid: np.ndarray, con
         inlier = valid[obs.point] & (err < max(config.outlier_px, 3 * median)) & (z > 0)
         count = np.bincount(obs.point[inlier], minlength=obs.num_points)
         track_err = np.bincount(obs.point[inlier], weights=err[inlier], minlength=obs.num_points) / np.maximum(count, 1)
-        good_track = track_err <= 3 * np.median(track_err[count > 0])
+        good_track = track_err <= config.track_outlier_factor * np.median(track_err[count > 0])
         inlier &= good_track[obs.point]
         scale = max(config.min_loss_scale_px, min(config.loss_scale_px, 1.5 * median))
     rec, report = bundle_adjust(rec, obs.subset(inlier), options(scale))
@@ -340,37 +340,39 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
 
 
 def frames_explained(fit: ModelFit, obs: Observations, min_inliers: int) -> int:
-    """How many frames have at least ``min_inliers`` of their observations among the fit's inliers: the frames the
-    model registers (an incremental reconstruction that could not register a frame leaves it at a neighbour's pose,
-    where its observations are outliers)."""
-    return int((np.bincount(obs.frame[fit.inlier], minlength=obs.num_frames) >= min_inliers).sum())
+    """How many frames keep at least ``min_inliers`` of their observations (or all they have, when fewer) among the
+    fit's inliers: the frames the model registers (an incremental reconstruction that could not register a frame
+    leaves it at a neighbour's pose, where its observations are outliers)."""
+    counts = np.bincount(obs.frame, minlength=obs.num_frames)
+    kept = np.bincount(obs.frame[fit.inlier], minlength=obs.num_frames)
+    return int((kept >= np.minimum(counts, min_inliers)).sum())
 
 
-def _eligible(fits: list[ModelFit], obs: Observations, var_px2: float, config: SolverConfig) -> list[ModelFit]:
+def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig, obs: Observations) -> list[ModelFit]:
     """The fits that may be chosen (each other fit gets a ``note`` saying why not); a forced model is always
     eligible. In auto mode:
 
-    * a fit must register as many frames as the best of them does (:func:`frames_explained`): a model that leaves
-      frames unexplained cannot be preferred to one that explains every frame, whatever its score on the rest;
+    * a rotation or translating fit must register every frame (:func:`frames_explained` with
+      ``config.min_frame_inliers``): its score counts only the points it kept, so a fit that gives up on frames
+      could otherwise win on the rest;
     * a translating fit must explain a parallax of ``config.min_parallax_sigmas`` noise sigmas (in noise units:
       scale-free). Tracks drift by tens of sigmas over their length under a pure rotation (LK on rotating,
       perspective-distorted patches), and a translating model absorbs that drift into depths and small
       translations; below that parallax the rotation model, whose final adjustment still frees regularised
       translations, is the better-conditioned estimate."""
-    for f in fits:
-        f.frames_explained = frames_explained(f, obs, config.min_frame_inliers)
-        f.note = ""
-    if config.motion != "auto":
-        return fits
-    most = max(f.frames_explained for f in fits)
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
     for f in fits:
-        if f.frames_explained < most:
-            f.note = (f"not eligible: registers {f.frames_explained} of {obs.num_frames} frames (another model "
-                      f"registers {most})")
-        elif f.name == "translating" and f.parallax_px < floor:
+        f.note = ""
+        f.frames_explained = frames_explained(f, obs, config.min_frame_inliers)
+        if config.motion != "auto" or f.name == "static":
+            continue
+        lost = obs.num_frames - f.frames_explained
+        if f.name == "translating" and f.parallax_px < floor:
             f.note = (f"not eligible: parallax {f.parallax_px:.2f} px < {config.min_parallax_sigmas:.0f} noise "
                       f"sigmas ({floor:.2f} px)")
+        elif lost:
+            f.note = (f"not eligible: {lost} frame(s) keep fewer than {config.min_frame_inliers} inlier "
+                      "observations")
     return [f for f in fits if not f.note] or fits
 
 
@@ -422,18 +424,17 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         raise InputError(f"--config.solver.motion {config.motion}: no {config.motion} reconstruction could be "
                          "started from these tracks; use --config.solver.motion auto")
     var = score_fits(fits, config.outlier_sigmas)
-    eligible = _eligible(fits, obs, var, config)
+    eligible = _eligible(fits, var, config, obs)
     best = min(eligible, key=lambda f: f.score)
-    if best.name == "translating":  # the screening adjustment, completed (the choice stands: it is not re-judged)
+    if best.name == "translating":  # the screening adjustment, completed, then judged again
         tic = time.perf_counter()
         refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
-        refined.frames_explained = frames_explained(refined, obs, config.min_frame_inliers)
         fits = [refined if f is best else f for f in fits]
-        eligible = [refined if f is best else f for f in eligible]
-        best = refined
         var = score_fits(fits, config.outlier_sigmas)
+        eligible = _eligible(fits, var, config, obs)
+        best = min(eligible, key=lambda f: f.score)  # the completed fit, unless completing it lost its frames
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
@@ -453,7 +454,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     if best.frames_explained < n:
         warning = "; ".join(w for w in (warning, (
             f"{n - best.frames_explained} frame(s) have fewer than {config.min_frame_inliers} inlier observations "
-            "under every model: their poses are not supported by the tracks; check tracks.png")) if w)
+            "under the chosen model: their poses are not supported by the tracks; check tracks.png")) if w)
     models = [f.summary() for f in fits]
     hypotheses = [{"model": f.name, "focal_init": f.focal_init, "focal_final": f.focal_px, "cost": f.cost}
                   for f in fits if f.name != "static"]
@@ -508,3 +509,90 @@ def _static_result(obs: Observations, width: int, height: int, config: SolverCon
                                 f"identity and the focal ({focal:.1f} px = {config.static_focal_factor} x width) is "
                                 f"unobservable, so it is a nominal value" + (f"; {why}" if why else "")),
                        timings_s=timings, models=models or [], warning=warning)
+
+
+def _rotation_from_rays(rays_cam: np.ndarray, dirs_world: np.ndarray) -> np.ndarray:
+    """World-to-camera rotation ``[3, 3]`` that best turns unit directions ``dirs_world`` ``[K, 3]`` into the unit
+    rays ``rays_cam`` ``[K, 3]`` (Kabsch)."""
+    u, _, vt = np.linalg.svd(rays_cam.T @ dirs_world)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _register_sparse_frame(part: SolveResult, w2c_start: np.ndarray, uv: np.ndarray,
+                           ids: np.ndarray) -> np.ndarray | None:
+    """World-to-camera ``[4, 4]`` of one frame from its few observations ``uv`` [k, 2] of points ``ids`` [k] in the
+    calibration ``part``, from ``w2c_start`` [4, 4]: PnP (4 points at least) for a translating camera, the rotation
+    of its rays (2 at least) for a rotating one; None with too few points."""
+    known = part.point_valid[ids]
+    uv, ids = uv[known], ids[known]
+    rays = np.concatenate([(uv - [part.cx, part.cy]) / part.focal_px, np.ones((len(uv), 1))], 1)  # [k, 3]
+    if part.motion == "rotation" and len(ids) >= 2:
+        dirs = part.points[ids] / np.linalg.norm(part.points[ids], axis=1, keepdims=True)
+        R = _rotation_from_rays(rays / np.linalg.norm(rays, axis=1, keepdims=True), dirs)
+        return make_w2c(R[None], np.zeros((1, 3)))[0]
+    if part.motion == "translating" and len(ids) >= 4:
+        import cv2
+
+        rvec, tvec = cv2.Rodrigues(w2c_start[:3, :3])[0], w2c_start[:3, 3].reshape(3, 1).copy()
+        ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(part.points[ids]), np.ascontiguousarray(rays[:, :2]),
+                                      np.eye(3), None, rvec, tvec, useExtrinsicGuess=True,
+                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        if ok and np.isfinite(tvec).all():
+            return make_w2c(cv2.Rodrigues(rvec)[0][None], tvec.reshape(1, 3))[0]
+    return None
+
+
+def solve_sparse_frames(obs: Observations, width: int, height: int, config: SolverConfig, min_points: int,
+                        frame_names: list[str] | None = None, source: str = "tracks.npz") -> SolveResult:
+    """:func:`solve` on the frames with at least ``min_points`` observations; each other frame is then registered
+    on its own points (PnP on the calibrated points when the camera translates, the rotation of its rays when it
+    rotates) or, with too few, gets the pose interpolated between its neighbours, and the warning names them. When
+    fewer than half the frames (or 3) have enough points, an :class:`InputError` names the poor frames."""
+    counts = np.bincount(obs.frame, minlength=obs.num_frames)
+    poor = counts < min_points
+    names = [frame_names[i] if frame_names is not None else str(i) for i in np.flatnonzero(poor)]
+    shown = ", ".join(names[:10]) + (f" and {len(names) - 10} more" if len(names) > 10 else "")
+    if not poor.any():
+        return solve(obs, width, height, config)
+    good = np.flatnonzero(~poor)
+    if len(good) < max(3, obs.num_frames / 2):
+        raise InputError(f"{source}: {len(names)} frame(s) have fewer than {min_points} tracked structural points "
+                         f"({shown}); remove these frames (texture-less or fully masked) or loosen the SPE "
+                         "thresholds")
+    fmap = -np.ones(obs.num_frames, np.int64)
+    fmap[good] = np.arange(len(good))
+    in_good = fmap[obs.frame] >= 0
+    sub = obs.subset(in_good)
+    sub = Observations(fmap[sub.frame], sub.point, sub.uv, len(good), obs.num_points)
+    part = solve(sub, width, height, config)
+    R, t = np.repeat(np.eye(3)[None], obs.num_frames, 0), np.zeros((obs.num_frames, 3))
+    R[good], t[good] = part.w2c[:, :3, :3], part.w2c[:, :3, 3]
+    rec = Reconstruction(R, t, part.points, part.focal_px, part.k1, part.cx, part.cy)
+    _interpolate_poses(rec, ~poor)
+    w2c = make_w2c(rec.R, rec.t)
+    registered = []
+    for i in np.flatnonzero(poor):
+        mine = obs.frame == i
+        pose = _register_sparse_frame(part, w2c[i], obs.uv[mine], obs.point[mine])
+        if pose is not None:
+            w2c[i] = pose
+            registered.append(i)
+    part.w2c = w2c
+    err = np.zeros(len(obs.frame))
+    err[in_good] = part.obs_error_px
+    inlier = np.zeros(len(obs.frame), bool)
+    inlier[in_good] = part.obs_inlier
+    rec = Reconstruction(w2c[:, :3, :3], w2c[:, :3, 3], part.points, part.focal_px, part.k1, part.cx, part.cy)
+    uv, z = project(rec, obs)
+    own = ~in_good & part.point_valid[obs.point]
+    err[~in_good] = np.linalg.norm(uv - obs.uv, axis=1)[~in_good]
+    inlier[own] = (err[own] < config.outlier_px) & (z[own] > 0)
+    how = (f"{len(registered)} registered on their own points, {len(names) - len(registered)} interpolated "
+           "between their neighbours" if part.motion != "static" else "static camera: identity poses")
+    note = (f"{len(names)} frame(s) have fewer than {min_points} tracked structural points ({shown}): calibrated "
+            f"without them, then {how}")
+    part.obs_error_px, part.obs_inlier = err, inlier
+    part.message = f"{part.message}; {note}"
+    part.warning = "; ".join(w for w in (part.warning, note) if w)
+    return part

@@ -3,7 +3,8 @@
 Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
-mask) are drawn at random (seeded), spaced by ``min_distance_px``, kept only if they survive into the next frame,
+mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``), kept only if they survive into the next frame,
 and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
 or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
@@ -25,7 +26,7 @@ from rich.progress import track as progress_track
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
-from sc4dgs_ns.spe.candidates import dilate_mask, structural_candidates
+from sc4dgs_ns.spe.candidates import contrast_thresholds, dilate_mask, structural_candidates
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 from sc4dgs_ns.spe.reidentify import (ReidOptions, Sightings, first_patches, grey_and_gradients,
                                       on_epipolar_lines, reidentify)
@@ -138,13 +139,20 @@ def credit_span(tracks: np.ndarray, visible: np.ndarray, moving: Optional[np.nda
     return np.where(ok.all(axis=0), length, np.argmin(ok, axis=0))
 
 
+def point_budget(config: SpeConfig, width: int, height: int) -> tuple[int, int]:
+    """(tau, num) for frames of ``width`` x ``height`` pixels: ``points_per_frame`` and ``reseed_threshold``, grown
+    in proportion where ``points_per_megapixel`` asks for more."""
+    scale = max(1.0, config.points_per_megapixel * width * height / 1e6 / config.points_per_frame)
+    return int(round(config.points_per_frame * scale)), int(round(config.reseed_threshold * scale))
+
+
 def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Optional[Tracker] = None,
                               progress: bool = True) -> StructuralPoints:
     """Run Algorithm 1 on ``frames`` (see the module docstring)."""
     config.validate()
     tracker = tracker if tracker is not None else make_tracker(config)
     num_frames, width, height = len(frames), frames.width, frames.height
-    tau, num = config.points_per_frame, config.reseed_threshold
+    tau, num = point_budget(config, width, height)
     rng = np.random.default_rng(config.seed)
     moving = None
     if frames.masks is not None:
@@ -181,20 +189,29 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
             if count[i] >= num:
                 continue
         need = min(num, tau - int(count[i]))
-        candidates = structural_candidates(frames.rgb[i], None if moving is None else moving[i], config.canny_low,
-                                           config.canny_high, config.maxfilter_window, config.border_px)
-        if len(candidates) == 0:
-            no_candidates.append(frames.names[i])
-            continue
+        mask_i = None if moving is None else moving[i]
+        candidates = structural_candidates(frames.rgb[i], mask_i, config.canny_low, config.canny_high,
+                                           config.maxfilter_window, config.border_px)
         existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
-        pool = spaced_random_subset(candidates, existing, need * config.candidate_pool_factor,
-                                    config.min_distance_px, rng)
+        wanted = need * config.candidate_pool_factor
+        pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, rng)
+        if len(pool) < wanted and config.canny_adaptive_quantile < 1:  # fill up with the frame's fainter edges
+            low, high = contrast_thresholds(frames.rgb[i], config.canny_adaptive_quantile,
+                                            config.canny_low / max(config.canny_high, 1e-9))
+            if high < config.canny_high:
+                faint = structural_candidates(frames.rgb[i], mask_i, min(low, config.canny_low), high,
+                                              config.maxfilter_window, config.border_px)
+                more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
+                                            config.min_distance_px, rng)
+                pool = np.concatenate([pool, more])
         if len(pool) == 0:
+            if len(candidates) == 0:
+                no_candidates.append(frames.names[i])
             continue
         step_tracks, step_visible = tracker.track(frames.rgb[i:i + 2], _queries(pool))
         step_moving = None if moving is None else moving[i:i + 2]
         survives = credit_span(step_tracks, step_visible, step_moving, width, height) >= 2
-        seeds = pool[survives][:need]  # pool order is random
+        seeds = pool[survives][:need]  # the strong edges' candidates first, each set in random order
         if len(seeds) == 0:
             continue
         tracks, visible = tracker.track(frames.rgb[i:], _queries(seeds))

@@ -7,9 +7,9 @@ import pytest
 
 from sc4dgs_ns.calib.export import camera_set
 from sc4dgs_ns.calib.initialise import tracks_to_observations
-from sc4dgs_ns.calib.metrics import camera_metrics
+from sc4dgs_ns.calib.metrics import align_cameras, camera_metrics, rotation_angle_deg
 from sc4dgs_ns.calib.config import SolverConfig
-from sc4dgs_ns.calib.solve import solve
+from sc4dgs_ns.calib.solve import solve, solve_sparse_frames
 from sc4dgs_ns.errors import InputError
 
 from synthetic_tracks import make_tracks
@@ -100,6 +100,60 @@ def test_model_score_counts_parameters_and_caps_outliers():
     assert fits[0].residual_term == pytest.approx(990 * 2 * np.log(2) + 10 * 9.0)  # sigma^2 = median e^2 / 2 ln 2
 
 
+@pytest.mark.parametrize("kind", ["orbit", "rotate"])
+def test_frames_with_few_points_are_registered_after_the_others(kind):
+    """Frame 3 keeps 5 points (of its longest tracks) and frame 7 one: the clip is calibrated without them, frame 3 is then registered on
+    its own points and frame 7 interpolated, and the warning names both (measured, noise 0.3 px: frame 3 within
+    0.73 deg and 1.1 % of the extent by PnP on 5 points, frame 7 within 0.24 deg; the others about 0.2 deg)."""
+    st = make_tracks(kind, 20, seed=2)
+    point_ids = st.point_ids.copy()
+    track_length = np.bincount(point_ids[point_ids >= 0], minlength=st.num_points)
+    longest = np.argsort(-np.where(point_ids[3] >= 0, track_length[point_ids[3]], -1))
+    point_ids[3, longest[5:]], point_ids[7, 1:] = -1, -1
+    names = [f"frame_{i:03d}" for i in range(20)]
+    obs = tracks_to_observations(st.points_2d, point_ids, st.num_points, names, min_points_per_frame=0)
+    result = solve_sparse_frames(obs, st.width, st.height, SolverConfig(), 8, names)
+    assert "frame_003, frame_007" in result.warning and "1 registered on their own points, 1 interpolated" in \
+        result.warning
+    aligned = align_cameras(np.linalg.inv(result.w2c), np.linalg.inv(st.w2c))[0]  # [N, 4, 4] c2w
+    ref = np.linalg.inv(st.w2c)
+    rotation_deg = rotation_angle_deg(np.swapaxes(aligned[:, :3, :3], 1, 2) @ ref[:, :3, :3])
+    extent = np.ptp(ref[:, :3, 3], axis=0).max()
+    position = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1) / extent
+    assert rotation_deg[3] < 1.0 and rotation_deg[7] < 1.0 and np.median(rotation_deg) < 0.3
+    if kind == "orbit":
+        assert position[3] < 0.02 and position[7] < 0.005
+
+
+def test_most_frames_with_few_points_is_an_input_error():
+    st = make_tracks("orbit", 20, seed=2)
+    point_ids = st.point_ids.copy()
+    point_ids[:11, 5:] = -1
+    obs = tracks_to_observations(st.points_2d, point_ids, st.num_points, min_points_per_frame=0)
+    with pytest.raises(InputError, match="11 frame"):
+        solve_sparse_frames(obs, st.width, st.height, SolverConfig(), 8)
+
+
+def test_a_fit_that_leaves_a_frame_without_inliers_is_not_eligible():
+    """s508 (hand-held rotate, 640 px): an incremental translating fit kept 42 % of the observations, 7 frames none,
+    and won on score because it counts parameters only for the points it kept; it must not be chosen."""
+    from sc4dgs_ns.calib.optimise import Observations
+    from sc4dgs_ns.calib.solve import ModelFit, _eligible
+
+    frame, point = np.repeat(np.arange(3), 10), np.tile(np.arange(10), 3)
+    obs = Observations(frame, point, np.zeros((30, 2)), 3, 10)
+    everything = np.ones(30, bool)
+
+    def fit(name: str, inlier: np.ndarray) -> ModelFit:
+        return ModelFit(name, "test", None, np.ones(10, bool), inlier, np.zeros(30), 0.0, 100.0, 100.0, 10,
+                        parallax_px=1e3)
+
+    whole, partial = fit("rotation", everything), fit("translating", frame != 2)
+    assert _eligible([whole, partial], 1e-4, SolverConfig(), obs) == [whole]
+    assert "1 frame(s) keep fewer than 6 inlier observations" in partial.note
+    assert _eligible([whole, partial], 1e-4, SolverConfig(motion="translating"), obs) == [whole, partial]
+
+
 def test_a_model_that_leaves_frames_unregistered_is_not_eligible():
     from sc4dgs_ns.calib.solve import ModelFit, _eligible, num_model_params, score_fits
 
@@ -113,8 +167,8 @@ def test_a_model_that_leaves_frames_unregistered_is_not_eligible():
     partial = ModelFit("translating", "", None, np.ones(obs.num_points, bool), err < 3.0, err, 0.0, 1.0, 1.0,
                        num_model_params("translating", 10, obs.num_points), parallax_px=1e6)
     var = score_fits([everywhere, partial], outlier_sigmas=3.0)
-    eligible = _eligible([everywhere, partial], obs, var, SolverConfig())
+    eligible = _eligible([everywhere, partial], var, SolverConfig(), obs)
     assert eligible == [everywhere]
-    assert partial.frames_explained == 7 and "registers 7 of 10 frames" in partial.note
-    forced = _eligible([partial], obs, var, SolverConfig(motion="translating"))
+    assert partial.frames_explained == 7 and "3 frame(s) keep fewer than 6 inlier observations" in partial.note
+    forced = _eligible([partial], var, SolverConfig(motion="translating"), obs)
     assert forced == [partial] and partial.note == ""
