@@ -80,13 +80,23 @@ def test_static_reports_static_camera(static_scene):
     assert np.isfinite(cams.w2c).all() and np.isfinite(cams.fx).all() and np.isfinite(result.points).all()
 
 
-def test_blank_frames_raise_input_error_naming_them(static_scene, tmp_path):
+def test_blank_frames_are_calibrated_and_named_in_the_warning(static_scene, tmp_path):
+    """A few frames without structure (here 2 of 16, blank) no longer stop the clip: they get poses from their
+    neighbours and the warning names them; when they are most of the clip it is an input error naming them."""
+    import json
+
     shutil.copytree(static_scene / "images", tmp_path / "images")
     paths = sorted((tmp_path / "images").iterdir())
     for i in (4, 9):
         Image.fromarray(np.full((240, 320, 3), 128, np.uint8)).save(paths[i])
-    with pytest.raises(InputError, match=f"{paths[4].stem}, {paths[9].stem}"):
-        calibrate_scene(tmp_path, None, CalibrationConfig(), progress=False)
+    result = calibrate_scene(tmp_path, None, CalibrationConfig(), progress=False)
+    assert result.motion == "static" and len(result.cameras) == 16
+    warning = json.loads((result.output_dir / "calibration.json").read_text())["model_selection"]["warning"]
+    assert f"{paths[4].stem}, {paths[9].stem}" in warning
+    for i in range(9):
+        Image.fromarray(np.full((240, 320, 3), 128, np.uint8)).save(paths[i])
+    with pytest.raises(InputError, match=f"{paths[0].stem}, {paths[1].stem}"):
+        calibrate_scene(tmp_path, tmp_path / "again", CalibrationConfig(), progress=False)
 
 
 def test_calibrate_cli_runs_and_reports_errors(static_scene, tmp_path):
