@@ -35,21 +35,11 @@ def masks_contact_sheet(rgb: np.ndarray, masks: np.ndarray, names: Sequence[str]
                         columns: int = 4, max_width_px: int = 1600) -> np.ndarray:
     """Evenly spaced frames ``rgb`` ``[N, H, W, 3]`` with ``masks`` ``[N, H, W]`` tinted, labelled with their
     name and moving share, in a grid ``[rows * h, columns * w, 3]`` uint8."""
-    picks = np.unique(np.linspace(0, len(rgb) - 1, min(max_frames, len(rgb))).round().astype(int))
-    columns = min(columns, len(picks))
-    height, width = rgb.shape[1:3]
-    scale = min(1.0, max_width_px / (columns * width))
-    tile_w, tile_h = max(1, int(width * scale)), max(1, int(height * scale))
-    rows = -(-len(picks) // columns)
-    sheet = np.zeros((rows * tile_h, columns * tile_w, 3), np.uint8)
-    for k, i in enumerate(picks):
-        tile = cv2.resize(tinted(rgb[i], masks[i]), (tile_w, tile_h), interpolation=cv2.INTER_AREA)
-        label = f"{names[i]}  {100 * masks[i].mean():.1f} % moving"
-        cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-        r, c = divmod(k, columns)
-        sheet[r * tile_h:(r + 1) * tile_h, c * tile_w:(c + 1) * tile_w] = tile
-    return sheet
+    from sc4dgs_ns.spe.visualise import labelled_grid
+
+    return labelled_grid(len(rgb), rgb.shape[2], rgb.shape[1], lambda i: tinted(rgb[i], masks[i]),
+                         lambda i: f"{names[i]}  {100 * masks[i].mean():.1f} % moving", max_frames, columns,
+                         max_width_px)
 
 
 def write_masks(output_dir: Path, rgb: np.ndarray, masks: np.ndarray, names: Sequence[str]) -> list[str]:

@@ -4,7 +4,7 @@ sheet ``tracks.png`` and a video ``tracks.mp4``."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Callable, TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -58,24 +58,34 @@ def draw_frame(frames: Frames, points: StructuralPoints, index: int, radius_px: 
     return img
 
 
+def labelled_grid(num_frames: int, width: int, height: int, tile: Callable[[int], np.ndarray],
+                  label: Callable[[int], str], max_frames: int = 12, columns: int = 4,
+                  max_width_px: int = 1600) -> np.ndarray:
+    """Up to ``max_frames`` evenly spaced frames of ``num_frames``, each drawn by ``tile(index)`` (``[height, width,
+    3]`` uint8 RGB) and captioned ``label(index)``, in a grid ``[rows * h, columns * w, 3]`` uint8 at most
+    ``max_width_px`` wide."""
+    picks = np.unique(np.linspace(0, num_frames - 1, min(max_frames, num_frames)).round().astype(int))
+    columns = min(columns, len(picks))
+    scale = min(1.0, max_width_px / (columns * width))
+    tile_w, tile_h = max(1, int(width * scale)), max(1, int(height * scale))
+    rows = -(-len(picks) // columns)
+    sheet = np.zeros((rows * tile_h, columns * tile_w, 3), dtype=np.uint8)
+    for k, index in enumerate(picks):
+        small = cv2.resize(tile(int(index)), (tile_w, tile_h), interpolation=cv2.INTER_AREA)
+        text = label(int(index))
+        cv2.putText(small, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(small, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        r, c = divmod(k, columns)
+        sheet[r * tile_h:(r + 1) * tile_h, c * tile_w:(c + 1) * tile_w] = small
+    return sheet
+
+
 def contact_sheet(frames: Frames, points: StructuralPoints, max_frames: int = 12, columns: int = 4,
                   max_width_px: int = 1600) -> np.ndarray:
     """Evenly spaced annotated frames in a grid ``[rows * h, columns * w, 3]`` uint8 RGB, labelled with name/count."""
-    picks = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).round().astype(int))
-    columns = min(columns, len(picks))
-    scale = min(1.0, max_width_px / (columns * frames.width))
-    tile_w, tile_h = max(1, int(frames.width * scale)), max(1, int(frames.height * scale))
-    rows = -(-len(picks) // columns)
-    sheet = np.zeros((rows * tile_h, columns * tile_w, 3), dtype=np.uint8)
     counts = points.counts()
-    for k, index in enumerate(picks):
-        tile = cv2.resize(draw_frame(frames, points, int(index)), (tile_w, tile_h), interpolation=cv2.INTER_AREA)
-        label = f"{frames.names[index]}  {counts[index]} pts"
-        cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-        r, c = divmod(k, columns)
-        sheet[r * tile_h:(r + 1) * tile_h, c * tile_w:(c + 1) * tile_w] = tile
-    return sheet
+    return labelled_grid(len(frames), frames.width, frames.height, lambda i: draw_frame(frames, points, i),
+                         lambda i: f"{frames.names[i]}  {counts[i]} pts", max_frames, columns, max_width_px)
 
 
 def write_track_pictures(frames: Frames, points: StructuralPoints, output_dir: Path, fps: float = 10.0,
