@@ -4,6 +4,12 @@ Every ``--log-every`` steps one line: Gaussian count, opacity and scale statisti
 of the deformation at t = 0.5, and a held-out frame rendered in eval mode (PSNR, mean alpha). This is the run that
 tells *when* a model stops drawing (pruned away, NaN, eval-time state); a JSON of all lines goes to ``--output``.
 
+``--profile-at S1 S2 ...`` also tells where a step's time goes: from each ``S`` on, ``--profile-steps`` training
+iterations run under ``torch.profiler`` (CPU and CUDA); the wall time per step of the same number of steps just
+before (unprofiled, CUDA-synchronised, the trainer's whole loop) and the Gaussian count go in the JSON, and the
+operator table (the model's ``sc4dgs.deformation`` / ``sc4dgs.rasterize`` / ``sc4dgs.loss`` ranges included) in
+``<output>.profile-S.txt``.
+
     python bench/diagnose_training.py --data ../shared/data/davis-bmx-trees --method sc4dgs --steps 4000 \
         --calibration-dir /tmp/davis-calib --output /tmp/diag.json
 """
@@ -50,6 +56,10 @@ class DiagnoseConfig:
     check_every: int = 10
     """Steps between checks that every parameter and the last means2d gradient are finite (the first failure is
     recorded in detail)."""
+    profile_at: tuple[int, ...] = ()
+    """Steps from which ``profile_steps`` iterations are profiled (each must be at least ``profile_steps``)."""
+    profile_steps: int = 20
+    """Iterations per profiled window (and per unprofiled timing window before it)."""
     model_overrides: dict[str, str] = field(default_factory=dict)
     """Model config fields to override, e.g. `--model-overrides use_deformation False` (values are Python literals)."""
 
@@ -114,6 +124,59 @@ def _first_nonfinite(model, step: int) -> Optional[dict]:
         return record
 
 
+def _synchronised_time() -> float:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
+def _profile_callbacks(cfg: DiagnoseConfig, model, profiles: list[dict], console) -> list:
+    """Trainer callbacks that time ``cfg.profile_steps`` iterations before each step of ``cfg.profile_at`` and
+    profile as many from it; each window's record goes to ``profiles`` and its operator table to a text file."""
+    from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
+
+    from sc4dgs_ns.io_utils import write_text_atomic
+
+    n = cfg.profile_steps
+    starts = tuple(s for s in cfg.profile_at if s >= n)
+    state: dict = {}
+    activities = [torch.profiler.ProfilerActivity.CPU]
+    if torch.cuda.is_available():
+        activities.append(torch.profiler.ProfilerActivity.CUDA)
+
+    def before(step: int) -> None:
+        if step + n in starts:
+            state["timed_from"] = _synchronised_time()
+        if step in starts:
+            state["unprofiled_ms"] = (_synchronised_time() - state.pop("timed_from")) * 1000 / n
+            state["profiler"] = torch.profiler.profile(activities=activities)
+            state["profiler"].start()
+            state["profiled_from"] = _synchronised_time()
+
+    def after(step: int) -> None:
+        start = step - n + 1
+        if start not in starts or "profiler" not in state:
+            return
+        profiled_ms = (_synchronised_time() - state.pop("profiled_from")) * 1000 / n
+        profiler = state.pop("profiler")
+        profiler.stop()
+        averages = profiler.key_averages()
+        sort = "self_device_time_total" if torch.cuda.is_available() else "self_cpu_time_total"
+        ranges = {event.key: {"cpu_ms_per_step": event.cpu_time_total / 1000 / n,
+                              "device_ms_per_step": getattr(event, "device_time_total", 0.0) / 1000 / n}
+                  for event in averages if event.key.startswith("sc4dgs.")}
+        record = {"step": start, "steps": n, "gaussians": int(model.num_points),
+                  "unprofiled_ms_per_step": state.pop("unprofiled_ms"), "profiled_ms_per_step": profiled_ms,
+                  "ranges": ranges}
+        profiles.append(record)
+        table = averages.table(sort_by=sort, row_limit=40)
+        write_text_atomic(cfg.output.with_suffix(f".profile-{start}.txt"), f"{record}\n\n{table}\n")
+        console.print(f"profile from step {start}: {record}")
+
+    return [TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], before),
+            TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], after)]
+
+
 def main(cfg: DiagnoseConfig) -> list[dict]:
     import ast
 
@@ -167,8 +230,13 @@ def main(cfg: DiagnoseConfig) -> list[dict]:
                                               update_every_num_iters=cfg.log_every))
     trainer.callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], check,
                                               update_every_num_iters=cfg.check_every))
+    profiles: list[dict] = []
+    for callback in _profile_callbacks(cfg, pipeline.model, profiles, console):
+        trainer.callbacks.append(callback)
     trainer.train()
     log(cfg.steps)
+    if profiles:
+        write_json_atomic(cfg.output.with_suffix(".profiles.json"), {"config": str(cfg), "windows": profiles})
     console.print(f"config: {trainer_config.get_base_dir() / 'config.yml'}")
     return records
 

@@ -146,7 +146,8 @@ class Sc4dgsModel(SplatfactoModel):
 
     def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, torch.Tensor]:
         """splatfacto's losses plus ``deformation_l2`` (see ``deformation_l2_weight``) in training."""
-        loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
+        with torch.profiler.record_function("sc4dgs.loss"):
+            loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
         offsets = getattr(self, "_last_offsets", None)
         if self.training and offsets is not None and self.config.deformation_l2_weight > 0:
             per_gaussian = sum((offset.float() ** 2).sum(-1) for offset in offsets)  # [N]
@@ -218,7 +219,8 @@ class Sc4dgsModel(SplatfactoModel):
             c2w = camera.camera_to_worlds
         time = float(camera.times.reshape(-1)[0]) if camera.times is not None else 0.0
 
-        gaussians = self._deformed(time)
+        with torch.profiler.record_function("sc4dgs.deformation"):
+            gaussians = self._deformed(time)
         if self.crop_box is not None and not self.training:
             keep = self.crop_box.within(gaussians["means"]).squeeze()
             if keep.sum() == 0:
@@ -246,25 +248,26 @@ class Sc4dgsModel(SplatfactoModel):
         else:
             colors, sh_degree = torch.sigmoid(colors[:, 0, :]), None
 
-        render, alpha, self.info = rasterize_gaussians(
-            means=gaussians["means"],
-            quats=gaussians["quats"],
-            scales=torch.exp(gaussians["scales"]),
-            opacities=torch.sigmoid(gaussians["opacities"]).squeeze(-1),
-            colors=colors,
-            viewmats=viewmats,
-            Ks=K,
-            width=W,
-            height=H,
-            near_plane=0.01,
-            far_plane=1e10,
-            sh_degree=sh_degree,
-            render_mode=render_mode,
-            packed=False,
-            absgrad=self.strategy.absgrad,
-            rasterize_mode=self.config.rasterize_mode,
-            backend=self.config.rasterizer_backend,
-        )
+        with torch.profiler.record_function("sc4dgs.rasterize"):
+            render, alpha, self.info = rasterize_gaussians(
+                means=gaussians["means"],
+                quats=gaussians["quats"],
+                scales=torch.exp(gaussians["scales"]),
+                opacities=torch.sigmoid(gaussians["opacities"]).squeeze(-1),
+                colors=colors,
+                viewmats=viewmats,
+                Ks=K,
+                width=W,
+                height=H,
+                near_plane=0.01,
+                far_plane=1e10,
+                sh_degree=sh_degree,
+                render_mode=render_mode,
+                packed=False,
+                absgrad=self.strategy.absgrad,
+                rasterize_mode=self.config.rasterize_mode,
+                backend=self.config.rasterizer_backend,
+            )
         if self.training:
             self.strategy.step_pre_backward(self.gauss_params, self.optimizers, self.strategy_state, self.step,
                                             self.info)
