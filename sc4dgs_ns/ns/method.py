@@ -16,11 +16,11 @@ from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.engine.trainer import TrainerConfig
-from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 from nerfstudio.plugins.types import MethodSpecification
 from sc4dgs_ns.ns.dataparser import Sc4dgsDataParserConfig
 from sc4dgs_ns.ns.datamanager import Sc4dgsDatamanagerConfig
 from sc4dgs_ns.ns.model import Sc4dgsModelConfig
+from sc4dgs_ns.ns.pipeline import Sc4dgsPipelineConfig
 from sc4dgs_ns.ns.presets import CONFIGS_DIR, Preset, apply_overrides, load_preset
 
 
@@ -49,7 +49,8 @@ def _optimizers(max_steps: int) -> Dict[str, Any]:
 
 def sc4dgs_trainer_config(method_name: str, max_steps: int) -> TrainerConfig:
     """The defaults every preset starts from: splatfacto's TrainerConfig (optimizers, eval and save cadence) with
-    the sc4dgs DataParser, datamanager (motion masks in the batches) and model, on CUDA when there is one."""
+    the sc4dgs DataParser, datamanager (motion masks in the batches), pipeline (averages that skip undefined metrics)
+    and model, on CUDA when there is one."""
     return TrainerConfig(
         steps_per_eval_image=100,
         steps_per_eval_batch=0,
@@ -61,7 +62,7 @@ def sc4dgs_trainer_config(method_name: str, max_steps: int) -> TrainerConfig:
         machine=MachineConfig(device_type="cuda" if torch.cuda.is_available() else "cpu"),
         method_name=method_name,
         max_num_iterations=max_steps,
-        pipeline=VanillaPipelineConfig(
+        pipeline=Sc4dgsPipelineConfig(
             datamanager=Sc4dgsDatamanagerConfig(dataparser=Sc4dgsDataParserConfig(), cache_images_type="uint8"),
             model=Sc4dgsModelConfig(),
         ),

@@ -101,6 +101,8 @@ class Sc4dgsModel(SplatfactoModel):
         self.deformation = DeformationField(self.config.deformation)
         self._last_offsets = None  # the deformation offsets of the last training forward
         self._last_pixels = None  # where that forward drew each Gaussian: (uv [N, 2], depth [N], height, width)
+        # Set to a list by the pipeline while it averages held-out metrics: each frame's static-part metrics.
+        self.eval_metrics_record: Union[List[Dict[str, float]], None] = None
         # The training step, saved with the checkpoint so that a reloaded model renders as it did when saved
         # (splatfacto assumes a fully trained model, step 30000, on load).
         self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long, device=self.means.device))
@@ -193,6 +195,8 @@ class Sc4dgsModel(SplatfactoModel):
         pred = torch.moveaxis(outputs["rgb"], -1, 0)[None]  # [1, 3, H, W]
         metrics["psnr_static"] = masked_psnr(pred, gt, ~moving)
         metrics["ssim_static"] = masked_ssim(pred, gt, ~moving, self.ssim.win)
+        if self.eval_metrics_record is not None:
+            self.eval_metrics_record.append({key: metrics[key] for key in ("psnr_static", "ssim_static")})
         return metrics, images
 
     @torch.no_grad()

@@ -261,6 +261,9 @@ def test_eval_metrics_on_the_static_part_when_the_frame_has_a_motion_mask():
     assert metrics["ssim_static"] > metrics["ssim"]
     plain, _ = model.get_image_metrics_and_images(outputs, {"image": gt})
     assert "psnr_static" not in plain and plain["psnr"] == pytest.approx(metrics["psnr"])
+    model.eval_metrics_record = []  # as the pipeline sets it while averaging: a frame its mask covers entirely
+    everywhere, _ = model.get_image_metrics_and_images(outputs, {"image": gt, "motion_mask": torch.ones_like(moving)})
+    assert math.isnan(everywhere["psnr_static"]) and math.isnan(model.eval_metrics_record[0]["ssim_static"])
 
 
 def test_deformation_l2_weighted_down_for_gaussians_drawn_inside_the_motion_mask():
