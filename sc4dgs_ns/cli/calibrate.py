@@ -9,24 +9,18 @@ from pathlib import Path
 from typing import Optional
 
 from sc4dgs_ns.calib.config import CalibrationConfig
+from sc4dgs_ns.cli.video_args import VideoArgs
 from sc4dgs_ns.errors import run_cli
 
 
-@dataclass
-class CalibrateArgs:
+@dataclass(kw_only=True)
+class CalibrateArgs(VideoArgs):
     """Self-calibrate the cameras, the shared focal and the structural 3D points of a monocular video."""
 
     data: Path
     """Scene folder (images/ + optional masks/), video, DAVIS or nerfies layout."""
     output: Optional[Path] = None
     """Output folder (default <scene>/sc4dgs/)."""
-    max_frames: int = 0
-    """Video input: keep at most this many frames, evenly spread over the clip (0: every frame)."""
-    target_fps: float = 0.0
-    """Video input: decode at this frame rate (0: the video's own)."""
-    max_long_side_px: int = 960
-    """Video input: resize frames whose long side is larger (0: keep the video's size). Image folders are read as
-    given."""
     config: CalibrationConfig = field(default_factory=CalibrationConfig)
     """Calibration settings."""
 
@@ -35,12 +29,9 @@ def main(args: CalibrateArgs) -> None:
     from rich.console import Console
 
     from sc4dgs_ns.calib.pipeline import calibrate_scene
-    from sc4dgs_ns.frames import VideoOptions
 
     console = Console()
-    video = VideoOptions(max_frames=args.max_frames, target_fps=args.target_fps,
-                         max_long_side_px=args.max_long_side_px)
-    result = calibrate_scene(args.data, args.output, args.config, progress=True, video=video)
+    result = calibrate_scene(args.data, args.output, args.config, progress=True, video=args.video_options())
     cached = " (cached)" if result.cached else ""
     console.print(f"[bold]calibration{cached}[/bold] ({result.mode} mode): {result.message}")
     console.print(f"  focal {result.focal_px:.2f} px, reprojection error mean {result.mean_error_px:.3f} px, "

@@ -10,12 +10,13 @@ from pathlib import Path
 from typing import Optional
 
 from sc4dgs_ns.calib.config import CALIBRATION_FILE
+from sc4dgs_ns.cli.video_args import VideoArgs
 from sc4dgs_ns.errors import InputError, run_cli
 from sc4dgs_ns.spe.config import SPE_OUTPUTS, TRACKS_FILE, SpeConfig
 
 
 @dataclass(kw_only=True)
-class SpeArgs(SpeConfig):
+class SpeArgs(SpeConfig, VideoArgs):
     """Extract structural points (Canny edges ∩ gradient maxima, minus the motion mask, tracked forward) from a scene
     and write tracks.npz plus pictures of them."""
 
@@ -55,7 +56,7 @@ def main(args: SpeArgs) -> Path:
     ensure_writable_dir(output)
     with output_lock(output):
         remove_stale_temps(output, [*SPE_OUTPUTS, "frames", "write-test"])
-        path = run_spe(args.data, output, config, progress=True)
+        path = run_spe(args.data, output, config, progress=True, video=args.video_options())
     Console().print(f"wrote {path}, {path.parent / 'tracks.png'} and {path.parent / 'tracks.mp4'}")
     note = stale_calibration_note(output)
     if note:

@@ -24,7 +24,7 @@ from rich.console import Console
 from rich.progress import track as progress_track
 
 from sc4dgs_ns.errors import InputError
-from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
+from sc4dgs_ns.frames import Frames, VideoOptions, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
 from sc4dgs_ns.spe.candidates import contrast_thresholds, dilate_mask, structural_candidates
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
@@ -342,14 +342,16 @@ def _pack(frame_ids: list[list[np.ndarray]], frame_xy: list[list[np.ndarray]], n
     return points_2d, point_ids, int(keep.sum())
 
 
-def run_spe(data: Path, output_dir: Optional[Path], config: SpeConfig, progress: bool = True) -> Path:
-    """Load ``data``, extract structural points, write ``<output>/tracks.npz`` and the pictures ``tracks.png`` /
-    ``tracks.mp4`` (default output ``<scene>/sc4dgs/``). Returns the path of ``tracks.npz``."""
+def run_spe(data: Path, output_dir: Optional[Path], config: SpeConfig, progress: bool = True,
+            video: Optional[VideoOptions] = None) -> Path:
+    """Load ``data`` (a video decoded as ``video`` says), extract structural points, write ``<output>/tracks.npz``
+    and the pictures ``tracks.png`` / ``tracks.mp4`` (default output ``<scene>/sc4dgs/``). Returns the path of
+    ``tracks.npz``."""
     from sc4dgs_ns.spe.visualise import write_track_pictures
 
     config.validate()
     output_dir = Path(output_dir) if output_dir is not None else default_output_dir(Path(data))
-    frames = load_frames(Path(data), cache_dir=output_dir)
+    frames = load_frames(Path(data), cache_dir=output_dir, video=video, progress=progress)
     tracker = make_tracker(config)
     points = extract_structural_points(frames, config, tracker=tracker, progress=progress)
     path = points.save(output_dir / TRACKS_FILE)

@@ -38,3 +38,19 @@ def test_cli_bad_input_exits_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, 
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "missing" in err and len(err.strip().splitlines()) == 1
     np.testing.assert_equal(list(tmp_path.iterdir()), [])
+
+
+def test_cli_decodes_a_video_with_the_video_options(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    video = tmp_path / "clip.avi"
+    frames = translated_video(12, 96, 128, (0.5, 0.2))
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 96))
+    for img in frames:
+        writer.write(np.ascontiguousarray(img[:, :, ::-1]))
+    writer.release()
+    monkeypatch.setattr(sys, "argv", ["sc4dgs-spe", "--data", str(video), "--max-frames", "5",
+                                      "--max-long-side-px", "64", "--points-per-frame", "20",
+                                      "--reseed-threshold", "15"])
+    entrypoint()
+    points = StructuralPoints.load(tmp_path / "sc4dgs" / "tracks.npz")
+    assert len(points) == 5  # --max-frames reached the decoder
+    assert cv2.imread(str(next((tmp_path / "sc4dgs" / "frames").glob("*.png")))).shape[:2] == (48, 64)
