@@ -5,10 +5,11 @@ of the deformation at t = 0.5, and a held-out frame rendered in eval mode (PSNR,
 tells *when* a model stops drawing (pruned away, NaN, eval-time state); a JSON of all lines goes to ``--output``.
 
 ``--profile-at S1 S2 ...`` also tells where a step's time goes: from each ``S`` on, ``--profile-steps`` training
-iterations run under ``torch.profiler`` (CPU and CUDA); the wall time per step of the same number of steps just
-before (unprofiled, CUDA-synchronised, the trainer's whole loop) and the Gaussian count go in the JSON, and the
+iterations run under ``torch.profiler`` (CPU and CUDA), then as many under ``cProfile`` (the Python side: which
+functions the host spends the step in while the GPU waits); the wall time per step of the same number of steps
+just before (unprofiled, CUDA-synchronised, the trainer's whole loop) and the Gaussian count go in the JSON, the
 operator table (the model's ``sc4dgs.deformation`` / ``sc4dgs.rasterize`` / ``sc4dgs.loss`` ranges included) in
-``<output>.profile-S.txt``.
+``<output>.profile-S.txt`` and the functions by cumulative and own time in ``<output>.cprofile-S.txt``.
 
     python bench/diagnose_training.py --data ../shared/data/davis-bmx-trees --method sc4dgs --steps 4000 \
         --calibration-dir /tmp/davis-calib --output /tmp/diag.json
@@ -131,8 +132,13 @@ def _synchronised_time() -> float:
 
 
 def _profile_callbacks(cfg: DiagnoseConfig, model, profiles: list[dict], console) -> list:
-    """Trainer callbacks that time ``cfg.profile_steps`` iterations before each step of ``cfg.profile_at`` and
-    profile as many from it; each window's record goes to ``profiles`` and its operator table to a text file."""
+    """Trainer callbacks that time ``cfg.profile_steps`` iterations before each step of ``cfg.profile_at``, profile
+    as many from it with torch.profiler and as many after those with cProfile; each window's record goes to
+    ``profiles`` and its tables to text files."""
+    import cProfile
+    import io
+    import pstats
+
     from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
 
     from sc4dgs_ns.io_utils import write_text_atomic
@@ -155,6 +161,14 @@ def _profile_callbacks(cfg: DiagnoseConfig, model, profiles: list[dict], console
 
     def after(step: int) -> None:
         start = step - n + 1
+        if start - n in starts and "cprofile" in state:
+            state.pop("cprofile").disable()
+            text = io.StringIO()
+            stats = pstats.Stats(state.pop("cprofile_stats"), stream=text)
+            stats.sort_stats("cumulative").print_stats(45)
+            stats.sort_stats("tottime").print_stats(30)
+            write_text_atomic(cfg.output.with_suffix(f".cprofile-{start - n}.txt"), text.getvalue())
+            return
         if start not in starts or "profiler" not in state:
             return
         profiled_ms = (_synchronised_time() - state.pop("profiled_from")) * 1000 / n
@@ -170,8 +184,11 @@ def _profile_callbacks(cfg: DiagnoseConfig, model, profiles: list[dict], console
                   "ranges": ranges}
         profiles.append(record)
         table = averages.table(sort_by=sort, row_limit=40)
-        write_text_atomic(cfg.output.with_suffix(f".profile-{start}.txt"), f"{record}\n\n{table}\n")
+        by_cpu = averages.table(sort_by="cpu_time_total", row_limit=25)
+        write_text_atomic(cfg.output.with_suffix(f".profile-{start}.txt"), f"{record}\n\n{table}\n\n{by_cpu}\n")
         console.print(f"profile from step {start}: {record}")
+        state["cprofile_stats"] = state["cprofile"] = cProfile.Profile()
+        state["cprofile"].enable()
 
     return [TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], before),
             TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], after)]

@@ -11,7 +11,7 @@ SITE=/tmp/site
 t0=$(date +%s)
 # .whl/: nerfstudio, gsplat and their small dependencies; .whl-colmap/ (optional, 38 MB): pycolmap
 # (skipped when a previous job on this still-warm machine installed the same wheels)
-WHEELS=$(ls "$ROOT"/.whl/*.whl "$ROOT"/.whl-colmap/*.whl 2>/dev/null)
+WHEELS=$(ls "$ROOT"/.whl/*.whl "$ROOT"/.whl-colmap/*.whl 2>/dev/null || true)  # .whl-colmap/ is optional
 if [ "$(cat "$SITE/.wheels" 2>/dev/null)" != "$(echo "$WHEELS" | xargs -n1 basename)" ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" \
     $WHEELS > /tmp/pip.log 2>&1 && echo "$WHEELS" | xargs -n1 basename > "$SITE/.wheels" \
