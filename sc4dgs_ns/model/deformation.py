@@ -71,8 +71,8 @@ class DeformationConfig:
     """Bound b of the log-scale offset (``b * tanh(x / b)``): scales change over time by at most a factor e^b;
     0 leaves it unbounded."""
     compile: bool = False
-    """Compile the MLP with ``torch.compile`` on CUDA (dynamic shapes; the first steps spend a minute compiling);
-    ignored on CPU."""
+    """Compile the encodings and the MLP with ``torch.compile`` on CUDA (dynamic shapes; the first steps spend a minute
+    compiling); ignored on CPU."""
 
 
 class DeformationField(nn.Module):
@@ -81,7 +81,7 @@ class DeformationField(nn.Module):
     def __init__(self, config: DeformationConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or DeformationConfig()
-        self._compiled_mlp = None  # torch.compile of _mlp, made on the first CUDA call when config.compile
+        self._compiled_mlp = None  # torch.compile of the encoding + MLP, made on the first CUDA call when config.compile
         if config.depth < 1 or config.width < 1:
             raise InputError(f"DeformationConfig: depth={config.depth}, width={config.width}; both must be >= 1")
         if any(s < 0 or s >= config.depth - 1 for s in config.skips):
@@ -125,6 +125,9 @@ class DeformationField(nn.Module):
             d_log_scales = bound * torch.tanh(d_log_scales / bound)
         return self.head_means(h), self.head_quats(h), d_log_scales
 
+    def _encode_and_mlp(self, means: Tensor, times: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        return self._mlp(self.encode(means, times))
+
     def forward(self, means: Tensor, times: Tensor | float) -> tuple[Tensor, Tensor, Tensor]:
         """Offsets for canonical ``means`` [N, 3] at ``times`` ([N, 1], [N], a scalar tensor or a float in [0, 1]).
 
@@ -140,17 +143,16 @@ class DeformationField(nn.Module):
         else:
             raise ValueError(f"DeformationField: times has shape {tuple(times.shape)}, expected [N, 1], [N] or a "
                              f"scalar for N={means.shape[0]} means")
-        encoded = self.encode(means, times)
-        chunk = self.config.chunk_size or max(1, encoded.shape[0])
+        chunk = self.config.chunk_size or max(1, means.shape[0])
         use_bf16 = self.config.mixed_precision and means.is_cuda
         precision = torch.autocast("cuda", dtype=torch.bfloat16) if use_bf16 else nullcontext()
-        mlp = self._mlp
+        encode_and_mlp = self._encode_and_mlp
         if self.config.compile and means.is_cuda:
             if self._compiled_mlp is None:
-                self._compiled_mlp = torch.compile(self._mlp, dynamic=True)
-            mlp = self._compiled_mlp
+                self._compiled_mlp = torch.compile(self._encode_and_mlp, dynamic=True)
+            encode_and_mlp = self._compiled_mlp
         with precision:
-            outputs = [mlp(part) for part in encoded.split(chunk)]
+            outputs = [encode_and_mlp(m, t) for m, t in zip(means.split(chunk), times.split(chunk))]
         return tuple(torch.cat(parts).to(means.dtype) for parts in zip(*outputs))  # type: ignore[return-value]
 
 
