@@ -36,6 +36,10 @@ class SpeConfig:
     """Frames larger than points_per_frame / this megapixels hold proportionally more points: tau and num grow to
     this many per megapixel (640x480: 307 and 276; 960x540: 518 and 467), as larger images resolve more structure
     (0: tau and num fixed)."""
+    small_frame_width_px: int = 192
+    """Frames narrower than this get the pixel sizes below (maxfilter_window, mask_dilation_px, border_px,
+    min_distance_px, lk_window_px) shrunk by width / this, to half at most (96 px: 5, 3, 4, 4, 11): sized for larger
+    frames they leave a 96 px frame 10-30 points, 3-frame tracks on a 12-frame rig and a focal off by 13 % (0: off)."""
     maxfilter_window: int = 7
     """W: a candidate is the maximum of the summed RGB gradient magnitude in its W x W window (pixels, odd)."""
     canny_low: float = 50.0
@@ -105,6 +109,7 @@ class SpeConfig:
             (0 <= self.canny_low <= self.canny_high, "canny_low", "must be in [0, canny_high]"),
             (0 < self.canny_adaptive_quantile <= 1, "canny_adaptive_quantile", "must be in (0, 1]"),
             (self.points_per_megapixel >= 0, "points_per_megapixel", "must be >= 0"),
+            (self.small_frame_width_px >= 0, "small_frame_width_px", "must be >= 0"),
             (self.mask_dilation_px >= 0, "mask_dilation_px", "must be >= 0"),
             (self.border_px >= 0, "border_px", "must be >= 0"),
             (self.min_distance_px >= 0, "min_distance_px", "must be >= 0"),
@@ -127,6 +132,21 @@ class SpeConfig:
         for ok, name, message in checks:
             if not ok:
                 raise InputError(f"{spe_option(name)}: {message}")
+
+    def sized_for(self, width: int) -> "SpeConfig":
+        """The settings for frames ``width`` pixels wide: below ``small_frame_width_px`` the pixel sizes shrink by
+        width / small_frame_width_px (at least 0.5), windows staying odd."""
+        if not self.small_frame_width_px or width >= self.small_frame_width_px:
+            return self
+        scale = max(0.5, width / self.small_frame_width_px)
+
+        def pixels(size: int) -> int:
+            return int(size * scale + 0.5)
+
+        return dataclasses.replace(
+            self, maxfilter_window=max(1, pixels(self.maxfilter_window) | 1),
+            lk_window_px=max(3, pixels(self.lk_window_px) | 1), mask_dilation_px=pixels(self.mask_dilation_px),
+            border_px=pixels(self.border_px), min_distance_px=self.min_distance_px * scale)
 
     def to_json(self) -> str:
         return json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self).items()})

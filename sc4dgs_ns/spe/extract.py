@@ -148,10 +148,14 @@ def point_budget(config: SpeConfig, width: int, height: int) -> tuple[int, int]:
 
 def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Optional[Tracker] = None,
                               progress: bool = True) -> StructuralPoints:
-    """Run Algorithm 1 on ``frames`` (see the module docstring)."""
+    """Run Algorithm 1 on ``frames`` (see the module docstring), with the pixel sizes of ``config`` fitted to the
+    frame width (:meth:`SpeConfig.sized_for`; a ``tracker`` given here is used as it is). The tracks record
+    ``config`` as given."""
     config.validate()
-    tracker = tracker if tracker is not None else make_tracker(config)
+    given = config
     num_frames, width, height = len(frames), frames.width, frames.height
+    config = config.sized_for(width)
+    tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
     rng = np.random.default_rng(config.seed)
     moving = None
@@ -230,7 +234,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                        ", ".join(empty[:10]) + (", ..." if len(empty) > 10 else ""))
     return StructuralPoints(points_2d=points[0], point_ids=points[1], num_points=points[2],
                             image_size=(width, height), frame_names=list(frames.names),
-                            times=frames.times.astype(np.float32), config_json=config.to_json())
+                            times=frames.times.astype(np.float32), config_json=given.to_json())
 
 
 class _Sightings:
@@ -350,8 +354,7 @@ def run_spe(data: Path, output_dir: Optional[Path], config: SpeConfig, progress:
     config.validate()
     output_dir = Path(output_dir) if output_dir is not None else default_output_dir(Path(data))
     frames = load_frames(Path(data), cache_dir=output_dir)
-    tracker = make_tracker(config)
-    points = extract_structural_points(frames, config, tracker=tracker, progress=progress)
+    points = extract_structural_points(frames, config, progress=progress)
     path = points.save(output_dir / TRACKS_FILE)
     write_track_pictures(frames, points, output_dir)
     if progress:

@@ -39,3 +39,20 @@ def test_every_invalid_field_is_named() -> None:
                          ("fb_threshold_px", 0.0), ("onnx_overlap", 0)]:
         with pytest.raises(InputError, match=f"--{field.replace('_', '-')} \\(sc4dgs-spe\\)"):
             SpeConfig(**{field: value}).validate()
+
+
+def test_pixel_sizes_shrink_with_the_frame_width() -> None:
+    config = SpeConfig()
+    assert config.sized_for(192) is config and config.sized_for(960) is config
+    assert SpeConfig(small_frame_width_px=0).sized_for(96) == SpeConfig(small_frame_width_px=0)
+    half = config.sized_for(96)
+    assert (half.maxfilter_window, half.mask_dilation_px, half.border_px, half.min_distance_px,
+            half.lk_window_px) == (5, 3, 4, 4.0, 11)
+    assert config.sized_for(40) == half  # never below half
+    for width in range(40, 200, 7):
+        sized = config.sized_for(width)
+        assert sized.maxfilter_window % 2 == 1 and sized.lk_window_px % 2 == 1
+        assert sized.points_per_frame == config.points_per_frame and sized.lk_min_ncc == config.lk_min_ncc
+        sized.validate()
+    with pytest.raises(InputError, match="--small-frame-width-px"):
+        SpeConfig(small_frame_width_px=-1).validate()

@@ -236,3 +236,23 @@ def test_larger_frames_hold_more_points() -> None:
     assert point_budget(SpeConfig(), 320, 240) == (100, 90)  # below 0.1 megapixels: the paper's tau and num
     assert point_budget(SpeConfig(), 960, 540) == (518, 467)
     assert point_budget(SpeConfig(points_per_megapixel=0), 1920, 1080) == (100, 90)
+
+
+def test_tiny_frames_get_pixel_sizes_in_proportion() -> None:
+    """A 96x72 video: the pixel sizes shrunk to its width (SpeConfig.sized_for) hold about twice the points of the
+    sizes meant for larger frames (measured 44 vs 23 a frame), tracked as accurately (median 0.05 px from the true
+    motion for both); the tracks record the settings as given."""
+    step = np.array([0.6, 0.3])
+    frames = make_frames(translated_video(8, 72, 96, tuple(step), seed=5))
+    sized = extract_structural_points(frames, SpeConfig(), progress=False)
+    fixed = extract_structural_points(frames, SpeConfig(small_frame_width_px=0), progress=False)
+    assert sized.counts()[2:].mean() > 1.5 * fixed.counts()[2:].mean()
+    frame, ids, uv = sized.observations()
+    first = {}
+    errors = []
+    for f, pid, xy in zip(frame, ids, uv):
+        f0, xy0 = first.setdefault(pid, (f, xy))
+        if f != f0:
+            errors.append(np.linalg.norm(xy - xy0 - (f - f0) * step))
+    assert np.median(errors) < 0.1 and np.quantile(errors, 0.95) < 0.25
+    assert SpeConfig.from_json(sized.config_json) == SpeConfig()
