@@ -72,3 +72,21 @@ def structural_candidates(
         keep[:border_px], keep[-border_px:], keep[:, :border_px], keep[:, -border_px:] = False, False, False, False
     rows, cols = np.nonzero(keep)
     return from_opencv_pixels(np.stack([cols, rows], axis=-1).astype(np.float32))  # [M, 2]
+
+
+def corner_candidates(rgb: np.ndarray, moving: Optional[np.ndarray], quality: float, block_px: int,
+                      border_px: int) -> np.ndarray:
+    """Shi-Tomasi corners of one frame (OpenCV goodFeaturesToTrack: smaller structure-tensor eigenvalue over
+    ``block_px`` x ``block_px`` above ``quality`` x the frame's largest), outside ``moving`` (``[H, W]`` bool, dilated)
+    and ``border_px`` from the border -> ``[M, 2]`` float32 pixel centres (project convention)."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    allowed = np.ones(grey.shape, dtype=np.uint8)
+    if moving is not None:
+        allowed[moving] = 0
+    if border_px > 0:
+        allowed[:border_px], allowed[-border_px:], allowed[:, :border_px], allowed[:, -border_px:] = 0, 0, 0, 0
+    corners = cv2.goodFeaturesToTrack(grey, maxCorners=0, qualityLevel=quality, minDistance=1, mask=allowed,
+                                      blockSize=block_px)
+    if corners is None:
+        return np.zeros((0, 2), np.float32)
+    return from_opencv_pixels(corners.reshape(-1, 2).astype(np.float32))  # [M, 2]

@@ -50,6 +50,10 @@ class SpeConfig:
     """A frame whose Canny edges give fewer candidates than a full pool (low contrast, blur) fills the pool with the
     candidates of thresholds relative to its own contrast where they are lower: the high one at this quantile of
     its gradient magnitude, the low one in the canny_low / canny_high ratio (1: off)."""
+    corner_fill_quality: float = 0.05
+    """A frame whose edge candidates (both Canny thresholds) still do not fill the pool fills it with Shi-Tomasi
+    corners whose smaller structure-tensor eigenvalue (over the Lucas-Kanade window) is above this fraction of the
+    frame's largest (0: off): blurred or faint tiny frames (96 px 'waves' facade: 7-10 points a frame without)."""
     mask_dilation_px: int = 5
     """The motion mask is grown by this radius (pixels) before removing candidates and checking credits."""
     border_px: int = 8
@@ -110,6 +114,7 @@ class SpeConfig:
             (0 < self.canny_adaptive_quantile <= 1, "canny_adaptive_quantile", "must be in (0, 1]"),
             (self.points_per_megapixel >= 0, "points_per_megapixel", "must be >= 0"),
             (self.small_frame_width_px >= 0, "small_frame_width_px", "must be >= 0"),
+            (0 <= self.corner_fill_quality < 1, "corner_fill_quality", "must be in [0, 1)"),
             (self.mask_dilation_px >= 0, "mask_dilation_px", "must be >= 0"),
             (self.border_px >= 0, "border_px", "must be >= 0"),
             (self.min_distance_px >= 0, "min_distance_px", "must be >= 0"),

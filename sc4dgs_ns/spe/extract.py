@@ -4,7 +4,8 @@ Frames are visited in order. A frame on which fewer than ``num`` (``reseed_thres
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
 mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
-Canny thresholds relative to its contrast, ``canny_adaptive_quantile``), kept only if they survive into the next frame,
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then with Shi-Tomasi corners,
+``corner_fill_quality``), kept only if they survive into the next frame,
 and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
 or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
@@ -26,7 +27,8 @@ from rich.progress import track as progress_track
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
-from sc4dgs_ns.spe.candidates import contrast_thresholds, dilate_mask, structural_candidates
+from sc4dgs_ns.spe.candidates import (contrast_thresholds, corner_candidates, dilate_mask,
+                                      structural_candidates)
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 from sc4dgs_ns.spe.reidentify import (ReidOptions, Sightings, first_patches, grey_and_gradients,
                                       on_epipolar_lines, reidentify)
@@ -208,6 +210,12 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                 more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
                                             config.min_distance_px, rng)
                 pool = np.concatenate([pool, more])
+        if len(pool) < wanted and config.corner_fill_quality > 0:  # and then with the frame's corners
+            corners = corner_candidates(frames.rgb[i], mask_i, config.corner_fill_quality, config.lk_window_px,
+                                        config.border_px)
+            more = spaced_random_subset(corners, np.concatenate([existing, pool]), wanted - len(pool),
+                                        config.min_distance_px, rng)
+            pool = np.concatenate([pool, more])
         if len(pool) == 0:
             if len(candidates) == 0:
                 no_candidates.append(frames.names[i])

@@ -1,4 +1,5 @@
-"""Tests for sc4dgs_ns/spe/candidates.py: edges ∩ gradient maxima, mask and border removal, pixel convention."""
+"""Tests for sc4dgs_ns/spe/candidates.py: edges ∩ gradient maxima, mask and border removal, pixel convention, the
+Shi-Tomasi corners that fill a poor frame."""
 
 from __future__ import annotations
 
@@ -61,3 +62,23 @@ def test_contrast_thresholds_find_edges_in_a_faint_frame() -> None:
     assert high < 150 and np.isclose(low, high / 3)
     adaptive = structural_candidates(faint, None, low, high, window=7, border_px=4)
     assert len(fixed) < 0.2 * len(full) and len(adaptive) > 0.5 * len(full)
+
+
+def test_corners_are_trackable_and_outside_mask_and_border() -> None:
+    """Shi-Tomasi corners of a heavily blurred frame (few Canny edges): more than the edge candidates, each
+    with a smaller structure-tensor eigenvalue above the quality fraction, none on the mask or the border."""
+    from sc4dgs_ns.spe.candidates import corner_candidates
+
+    rgb = cv2.GaussianBlur(blob_texture(72, 96, seed=5), (0, 0), 2.5)
+    mask = np.zeros((72, 96), dtype=bool)
+    mask[20:50, 30:60] = True
+    edges = structural_candidates(rgb, mask, 50, 150, window=5, border_px=4)
+    xy = corner_candidates(rgb, mask, 0.05, 11, border_px=4)
+    assert len(xy) > 2 * max(len(edges), 1)  # measured 21 vs 7
+    assert np.allclose(xy % 1.0, 0.5)
+    cols, rows = np.floor(xy).astype(int).T
+    assert not mask[rows, cols].any()
+    assert (xy.min(axis=0) >= 4).all() and (xy[:, 0] < 92).all() and (xy[:, 1] < 68).all()
+    eigen = cv2.cornerMinEigenVal(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), 11)
+    assert (eigen[rows, cols] >= 0.05 * eigen[4:-4, 4:-4][~mask[4:-4, 4:-4]].max() - 1e-9).all()
+    assert corner_candidates(np.full((50, 60, 3), 90, np.uint8), None, 0.05, 11, 4).shape == (0, 2)
