@@ -4,7 +4,7 @@ Frames are visited in order. A frame on which fewer than ``num`` (``reseed_thres
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
 mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
-Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then with Shi-Tomasi corners,
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, when asked, with Shi-Tomasi corners,
 ``corner_fill_quality``), kept only if they survive into the next frame,
 and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
