@@ -50,12 +50,12 @@ class SpeConfig:
     """A frame whose Canny edges give fewer candidates than a full pool (low contrast, blur) fills the pool with the
     candidates of thresholds relative to its own contrast where they are lower: the high one at this quantile of
     its gradient magnitude, the low one in the canny_low / canny_high ratio (1: off)."""
-    corner_fill_quality: float = 0.0
-    """A frame whose edge candidates (both Canny thresholds) still do not fill the pool fills it with Shi-Tomasi
-    corners whose smaller structure-tensor eigenvalue (over the Lucas-Kanade window) is above this fraction of the
-    frame's largest (0: off). At 0.05 blurred tiny frames get points (a 96 px 'waves' facade: 25 a frame instead of
-    10, focal 5.5 % instead of a rotation), but the corners' drift turned a 160 px pan translating and moved the
-    320 px orbit's focal from 0.04 to 0.12 % (bench/RESULTS.md, Panel), so it is off by default."""
+    corner_fill_quality: float = 0.05
+    """A frame narrower than small_frame_width_px whose edge candidates (both Canny thresholds) do not fill the pool
+    fills it with Shi-Tomasi corners whose smaller structure-tensor eigenvalue (over the Lucas-Kanade window) is
+    above this fraction of the frame's largest (0: off): the shrunk window finds too little structure on blurred tiny
+    frames (a 96 px 'waves' facade: 56 of 62 frames below 8 points without, 25 points a frame with). Larger frames
+    never use them (at 320 px they moved an orbit's focal error from 0.04 to 0.12 %)."""
     mask_dilation_px: int = 5
     """The motion mask is grown by this radius (pixels) before removing candidates and checking credits."""
     border_px: int = 8

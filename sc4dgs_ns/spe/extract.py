@@ -4,9 +4,9 @@ Frames are visited in order. A frame on which fewer than ``num`` (``reseed_thres
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
 mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
-Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, when asked, with Shi-Tomasi corners,
-``corner_fill_quality``), kept only if they survive into the next frame,
-and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, on a frame narrower than
+``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only if they survive into the next
+frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
 or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
 """
@@ -157,6 +157,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     given = config
     num_frames, width, height = len(frames), frames.width, frames.height
     config = config.sized_for(width)
+    small = width < config.small_frame_width_px
     tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
     rng = np.random.default_rng(config.seed)
@@ -210,7 +211,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                 more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
                                             config.min_distance_px, rng)
                 pool = np.concatenate([pool, more])
-        if len(pool) < wanted and config.corner_fill_quality > 0:  # and then with the frame's corners
+        if len(pool) < wanted and small and config.corner_fill_quality > 0:  # then with the frame's corners
             corners = corner_candidates(frames.rgb[i], mask_i, config.corner_fill_quality, config.lk_window_px,
                                         config.border_px)
             more = spaced_random_subset(corners, np.concatenate([existing, pool]), wanted - len(pool),

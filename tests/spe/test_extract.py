@@ -260,14 +260,14 @@ def test_tiny_frames_get_pixel_sizes_in_proportion() -> None:
 
 def test_blurred_tiny_frames_fill_up_with_corners() -> None:
     """A heavily blurred 96x72 video has few Canny edges (7 points a frame, measured); the Shi-Tomasi corners
-    (corner_fill_quality, off by default) fill its frames (32), still tracked to 0.06 px median, 0.3 px at the
-    95th percentile (measured 0.06, 0.29)."""
+    (corner_fill_quality) fill its frames (32), still tracked to 0.06 px median, 0.3 px at the 95th percentile
+    (measured 0.06, 0.29). Frames of small_frame_width_px and more never use them."""
     import cv2
 
     step = np.array([0.6, 0.3])
     frames = make_frames(np.stack([cv2.GaussianBlur(f, (0, 0), 2.5)
                                    for f in translated_video(8, 72, 96, tuple(step), seed=5)]))
-    filled = extract_structural_points(frames, SpeConfig(corner_fill_quality=0.05), progress=False)
+    filled = extract_structural_points(frames, SpeConfig(), progress=False)
     edges_only = extract_structural_points(frames, SpeConfig(corner_fill_quality=0), progress=False)
     assert filled.counts()[2:].mean() > 3 * edges_only.counts()[2:].mean()
     frame, ids, uv = filled.observations()
@@ -278,3 +278,9 @@ def test_blurred_tiny_frames_fill_up_with_corners() -> None:
         if f != f0:
             errors.append(np.linalg.norm(xy - xy0 - (f - f0) * step))
     assert np.median(errors) < 0.1 and np.quantile(errors, 0.95) < 0.4
+    wide = make_frames(np.stack([cv2.GaussianBlur(f, (0, 0), 2.5)
+                                 for f in translated_video(4, 150, 200, tuple(step), seed=5)]))
+    with_option = extract_structural_points(wide, SpeConfig(), progress=False)
+    without = extract_structural_points(wide, SpeConfig(corner_fill_quality=0), progress=False)
+    assert np.array_equal(with_option.point_ids, without.point_ids)
+    assert np.array_equal(with_option.points_2d, without.points_2d)
