@@ -65,9 +65,9 @@ def test_panel_rendered_small_scene(tmp_path, preset, layout, texture, motion, w
     camera, ATE 31 %) must be found translating with every frame registered, and a tripod pan (320x240) must stay a
     rotation and meet the rotation targets.
 
-    At 96x72 the tracks are noisier than the panel's projected ones, so the translating bounds are about twice what
-    this seed gets (measured: focal 1.40 %, ATE 0.49 % with SPE's pixel sizes shrunk to the frame width; 1.42 %,
-    0.76 % with the fixed ones; 0.70 %, 0.26 % with spe.corner_fill_quality 0.05)."""
+    At 96x72 the tracks are noisier than the panel's projected ones, so the translating bounds are twice the panel's
+    targets (measured: focal 0.70 %, ATE 0.26 % with SPE's pixel sizes shrunk to the frame width and its corner fill;
+    1.42 %, 0.76 % with neither)."""
     config = SynthConfig(preset=preset, layout=layout, texture=texture, width=width, height=width * 3 // 4, num_frames=24,
                          supersample=2 if width < 200 else 1, seed=7)
     scene = generate_scene(config, tmp_path / "scene", show_progress=False)
@@ -77,6 +77,6 @@ def test_panel_rendered_small_scene(tmp_path, preset, layout, texture, motion, w
     assert result.motion == motion, result.message
     assert (result.per_frame_error_px > 0).all()  # every frame keeps inlier observations
     if motion == "translating":
-        assert m.focal_relative_error < 0.03 and m.ate_relative < 0.01, result.message
+        assert m.focal_relative_error < 0.02 and m.ate_relative < 0.01, result.message
     else:
         assert m.focal_relative_error < 0.02 and m.rotation_error_deg_median < 0.3, result.message
