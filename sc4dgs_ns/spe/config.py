@@ -54,7 +54,7 @@ class SpeConfig:
     """A frame narrower than small_frame_width_px whose edge candidates (both Canny thresholds) do not fill the pool
     fills it with Shi-Tomasi corners whose smaller structure-tensor eigenvalue (over the Lucas-Kanade window) is
     above this fraction of the frame's largest (0: off): the shrunk window finds too little structure on blurred tiny
-    frames (a 96 px 'waves' facade: 56 of 62 frames below 8 points without, 25 points a frame with). Larger frames
+    frames (a 96 px facade: 56 of 62 frames below 8 points without, 25 points a frame with). Larger frames
     never use them (at 320 px they moved an orbit's focal error from 0.04 to 0.12 %)."""
     mask_dilation_px: int = 5
     """The motion mask is grown by this radius (pixels) before removing candidates and checking credits."""
