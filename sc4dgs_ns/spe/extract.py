@@ -4,8 +4,9 @@ Frames are visited in order. A frame on which fewer than ``num`` (``reseed_thres
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
 mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
-Canny thresholds relative to its contrast, ``canny_adaptive_quantile``), kept only if they survive into the next frame,
-and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
+Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, on a frame narrower than
+``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only if they survive into the next
+frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
 follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
 or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
 """
@@ -26,7 +27,8 @@ from rich.progress import track as progress_track
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, VideoOptions, default_output_dir, load_frames
 from sc4dgs_ns.io_utils import save_npz_atomic
-from sc4dgs_ns.spe.candidates import contrast_thresholds, dilate_mask, structural_candidates
+from sc4dgs_ns.spe.candidates import (contrast_thresholds, corner_candidates, dilate_mask,
+                                      structural_candidates)
 from sc4dgs_ns.spe.config import TRACKS_FILE, SpeConfig
 from sc4dgs_ns.spe.reidentify import (ReidOptions, Sightings, first_patches, grey_and_gradients,
                                       on_epipolar_lines, reidentify)
@@ -148,10 +150,15 @@ def point_budget(config: SpeConfig, width: int, height: int) -> tuple[int, int]:
 
 def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Optional[Tracker] = None,
                               progress: bool = True) -> StructuralPoints:
-    """Run Algorithm 1 on ``frames`` (see the module docstring)."""
+    """Run Algorithm 1 on ``frames`` (see the module docstring), with the pixel sizes of ``config`` fitted to the
+    frame width (:meth:`SpeConfig.sized_for`; a ``tracker`` given here is used as it is). The tracks record
+    ``config`` as given."""
     config.validate()
-    tracker = tracker if tracker is not None else make_tracker(config)
+    given = config
     num_frames, width, height = len(frames), frames.width, frames.height
+    config = config.sized_for(width)
+    small = width < config.small_frame_width_px
+    tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
     rng = np.random.default_rng(config.seed)
     moving = None
@@ -204,6 +211,12 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                 more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
                                             config.min_distance_px, rng)
                 pool = np.concatenate([pool, more])
+        if len(pool) < wanted and small and config.corner_fill_quality > 0:  # then with the frame's corners
+            corners = corner_candidates(frames.rgb[i], mask_i, config.corner_fill_quality, config.lk_window_px,
+                                        config.border_px)
+            more = spaced_random_subset(corners, np.concatenate([existing, pool]), wanted - len(pool),
+                                        config.min_distance_px, rng)
+            pool = np.concatenate([pool, more])
         if len(pool) == 0:
             if len(candidates) == 0:
                 no_candidates.append(frames.names[i])
@@ -230,7 +243,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                        ", ".join(empty[:10]) + (", ..." if len(empty) > 10 else ""))
     return StructuralPoints(points_2d=points[0], point_ids=points[1], num_points=points[2],
                             image_size=(width, height), frame_names=list(frames.names),
-                            times=frames.times.astype(np.float32), config_json=config.to_json())
+                            times=frames.times.astype(np.float32), config_json=given.to_json())
 
 
 class _Sightings:
@@ -352,8 +365,7 @@ def run_spe(data: Path, output_dir: Optional[Path], config: SpeConfig, progress:
     config.validate()
     output_dir = Path(output_dir) if output_dir is not None else default_output_dir(Path(data))
     frames = load_frames(Path(data), cache_dir=output_dir, video=video, progress=progress)
-    tracker = make_tracker(config)
-    points = extract_structural_points(frames, config, tracker=tracker, progress=progress)
+    points = extract_structural_points(frames, config, progress=progress)
     path = points.save(output_dir / TRACKS_FILE)
     write_track_pictures(frames, points, output_dir)
     if progress:
