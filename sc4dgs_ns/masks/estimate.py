@@ -17,6 +17,8 @@ from sc4dgs_ns.masks.dense import densify_masks
 from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores
 
 if TYPE_CHECKING:
+    from sc4dgs_ns.calib.solve import SolveResult
+    from sc4dgs_ns.masks.config import MaskEstimatorConfig
     from sc4dgs_ns.calib.config import CalibrationConfig
     from sc4dgs_ns.frames import Frames
 
@@ -51,20 +53,17 @@ def max_inverse_depths(w2c: np.ndarray, points: np.ndarray, factor: float) -> np
     return out
 
 
-def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
-    """Motion masks of ``frames`` (its own masks are ignored) with the settings ``config.masks_estimator``; SPE and
-    the intermediate calibrations use ``config.spe`` and ``config.solver``."""
+def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | None = None
+                       ) -> tuple[np.ndarray, SolveResult, np.ndarray, dict]:
+    """The tracks (arrays of tracks.npz, ``H`` of them) that move independently of the camera: two-view screening,
+    then ``calibration_rounds`` calibrations on the others. Returns (moving [H] bool, the last calibration, the
+    ids of the tracks it used [H'] (its point i is track ``kept[i]``), stats); ``timings`` gets the seconds."""
     from dataclasses import replace
 
-    from sc4dgs_ns.calib.pipeline import solve_tracks, tracks_dict
-    from sc4dgs_ns.spe.extract import extract_structural_points
+    from sc4dgs_ns.calib.pipeline import solve_tracks
 
     settings = config.masks_estimator
-    timings: dict = {}
-    tic = time.perf_counter()
-    unmasked = replace(frames, masks=None)
-    tracks = tracks_dict(extract_structural_points(unmasked, config.spe, progress=progress))
-    timings["spe"] = time.perf_counter() - tic
+    timings = timings if timings is not None else {}
     tic = time.perf_counter()
     num_tracks = int(tracks["num_points"])
     scores = epipolar_scores(tracks["point_ids"], tracks["points_2d"], num_tracks, settings.epipolar_gap_frames)
@@ -73,7 +72,6 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
              "epipolar_threshold_px": epipolar_threshold, "rounds": []}
     timings["epipolar"] = time.perf_counter() - tic
     solver_config = replace(config, mode="default")
-    result = None
     for _ in range(settings.calibration_rounds):
         tic = time.perf_counter()
         static_tracks, kept = drop_tracks(tracks, moving)
@@ -89,26 +87,50 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
         flagged, threshold = flag_outliers(errors, settings.residual_sigmas, settings.min_residual_px, reference)
         stats["rounds"].append({"flagged": int(flagged.sum()), "threshold_px": threshold,
                                 "motion": result.motion, "focal_px": result.focal_px})
-        timings.setdefault("calibrate", 0.0)
-        timings["calibrate"] += time.perf_counter() - tic
+        timings["calibrate"] = timings.get("calibrate", 0.0) + time.perf_counter() - tic
         if np.array_equal(flagged, moving):
             break
         moving = flagged
-    tic = time.perf_counter()
+    return moving, result, kept, stats
+
+
+def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
+                settings: MaskEstimatorConfig, progress=None) -> tuple[np.ndarray, dict]:
+    """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
+    tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`), and the dense stats."""
     static_points = result.points[result.point_valid & ~moving[kept]]  # [P, 3] world
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
     rho_max = max_inverse_depths(result.w2c, static_points, settings.max_inverse_depth_factor)
     seeds = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
-             for i in range(len(frames))]
+             for i in range(len(rgb))]
+    return densify_masks(rgb, result.w2c, K, rho_max, seeds, settings, progress=progress)
+
+
+def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
+    """Motion masks of ``frames`` (its own masks are ignored) with the settings ``config.masks_estimator``; SPE and
+    the intermediate calibrations use ``config.spe`` and ``config.solver``."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.calib.pipeline import tracks_dict
+    from sc4dgs_ns.spe.extract import extract_structural_points
+
+    settings = config.masks_estimator
+    timings: dict = {}
+    tic = time.perf_counter()
+    unmasked = replace(frames, masks=None)
+    tracks = tracks_dict(extract_structural_points(unmasked, config.spe, progress=progress))
+    timings["spe"] = time.perf_counter() - tic
+    moving, result, kept, stats = flag_moving_tracks(tracks, config, timings)
+    tic = time.perf_counter()
     if progress:
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
             task = bar.add_task("motion masks (optical flow)", total=len(frames))
-            masks, dense_stats = densify_masks(frames.rgb, result.w2c, K, rho_max, seeds, settings,
-                                               progress=lambda: bar.advance(task))
+            masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings,
+                                             progress=lambda: bar.advance(task))
     else:
-        masks, dense_stats = densify_masks(frames.rgb, result.w2c, K, rho_max, seeds, settings)
+        masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings)
     timings["dense"] = time.perf_counter() - tic
     stats.update(dense_stats, moving_tracks=int(moving.sum()), timings_s=timings)
     return EstimatedMasks(masks=masks, moving_tracks=moving, stats=stats)
