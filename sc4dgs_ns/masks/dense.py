@@ -185,16 +185,17 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return flows[(i, j)]
 
     def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """Background residual [H, W] of frame i against the frames ``step`` before and after it (mean over the
-        reliable ones, 0 where none) and where one was reliable [H, W]."""
-        sums, counts = np.zeros((h, w)), np.zeros((h, w))
+        """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
+        the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
+        is dragged along; 0 where none) and where one was reliable [H, W]."""
+        best = np.full((h, w), np.inf)
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
                 r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
-                sums += np.where(reliable, np.minimum(r, 1e6), 0.0)
-                counts += reliable
-        return sums / np.maximum(counts, 1), counts > 0
+                best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
+        known = np.isfinite(best)
+        return np.where(known, best, 0.0), known
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
     scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
