@@ -60,6 +60,9 @@ class MaskEstimatorConfig:
     3x the threshold."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
+    boundary_band_fraction: float = 0.017
+    """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
+    around their outline (0: off): the flow blurs an object's outline by a few pixels."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
@@ -80,6 +83,8 @@ class MaskEstimatorConfig:
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),
             (_finite(self.grow_fraction) and 0 <= self.grow_fraction <= 1, "grow_fraction", "must be in [0, 1]"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
+            (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
+             "boundary_band_fraction", "must be in [0, 0.2]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
         ]
         for ok, name, requirement in checks:

@@ -157,6 +157,38 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
     return fill_holes(grown[labels])
 
 
+def _disk(radius_px: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+
+
+def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 3) -> np.ndarray:
+    """``mask`` ``[H, W]`` bool snapped to the colour edges of ``rgb`` ``[H, W, 3]`` uint8 (OpenCV GrabCut): the
+    mask eroded by ``band_px // 2`` is surely moving, the pixels more than ``band_px`` outside it surely static,
+    between them GrabCut decides from colour models of both sides (the flow blurs an object's outline by a few
+    pixels). Runs on the bounding box of the band plus a margin of static pixels."""
+    if mask.sum() < 16 or band_px < 1:
+        return mask
+    h, w = mask.shape
+    ring = cv2.dilate(mask.astype(np.uint8), _disk(band_px)).astype(bool)
+    rows, cols = np.flatnonzero(ring.any(1)), np.flatnonzero(ring.any(0))
+    margin = 3 * band_px
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, h)
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, w)
+    crop = mask[r0:r1, c0:c1]
+    labels = np.full(crop.shape, cv2.GC_BGD, np.uint8)
+    labels[ring[r0:r1, c0:c1]] = cv2.GC_PR_BGD
+    labels[crop] = cv2.GC_PR_FGD
+    labels[cv2.erode(crop.astype(np.uint8), _disk(max(band_px // 2, 1))).astype(bool)] = cv2.GC_FGD
+    if not (labels == cv2.GC_BGD).any() or not (labels == cv2.GC_FGD).any():
+        return mask
+    background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
+    bgr = np.ascontiguousarray(rgb[r0:r1, c0:c1, ::-1])
+    cv2.grabCut(bgr, labels, None, background, foreground, iterations, cv2.GC_INIT_WITH_MASK)
+    out = np.zeros_like(mask)
+    out[r0:r1, c0:c1] = (labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD)
+    return out
+
+
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
                   seeds_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
                   ) -> tuple[np.ndarray, dict]:
@@ -233,6 +265,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 if 0 <= j < n:
                     votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
             masks[i] = np.mean(votes, axis=0) >= 0.5
+    if config.boundary_band_fraction > 0:
+        band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
+        masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
