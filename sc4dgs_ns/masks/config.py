@@ -58,9 +58,15 @@ class MaskEstimatorConfig:
     min_area_fraction: float = 0.002
     """Moving regions without a flagged track are kept only above this share of the frame and with a residual of
     3x the threshold."""
+    persistence_min_median: float = 1.5
+    """Moving regions without a flagged track are also kept where they persist: regions of at least
+    min_area_fraction with a median residual of this many thresholds..."""
+    persistence_fraction: float = 0.75
+    """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
+    (0: off)."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
-    boundary_band_fraction: float = 0.017
+    boundary_band_fraction: float = 0.04
     """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
     around their outline (0: off): the flow blurs an object's outline by a few pixels."""
     dilation_px: int = 0
@@ -82,6 +88,10 @@ class MaskEstimatorConfig:
              "must be in [0, 1]"),
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),
             (_finite(self.grow_fraction) and 0 <= self.grow_fraction <= 1, "grow_fraction", "must be in [0, 1]"),
+            (_finite(self.persistence_min_median) and self.persistence_min_median >= 1, "persistence_min_median",
+             "must be >= 1"),
+            (_finite(self.persistence_fraction) and 0 <= self.persistence_fraction <= 1, "persistence_fraction",
+             "must be in [0, 1]"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),

@@ -157,6 +157,55 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
     return fill_holes(grown[labels])
 
 
+def candidate_regions(scaled: np.ndarray, known: np.ndarray, min_area_px: float, min_median: float) -> np.ndarray:
+    """``[H, W]`` bool: the connected regions of ``scaled`` ``[H, W]`` (background residual in units of its
+    threshold, reliable where ``known``) above 1, opened (3x3), at least ``min_area_px`` large and with a median of
+    at least ``min_median``."""
+    kernel = np.ones((3, 3), np.uint8)
+    above = cv2.morphologyEx((known & (scaled > 1.0)).astype(np.uint8), cv2.MORPH_OPEN, kernel)
+    count, labels, areas, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    keep = np.zeros(count, bool)
+    for label in np.flatnonzero(areas[:, cv2.CC_STAT_AREA] >= max(min_area_px, 1)):
+        if label > 0 and np.median(scaled[labels == label]) >= min_median:
+            keep[label] = True
+    return keep[labels]
+
+
+def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], flow, config: MaskEstimatorConfig,
+                       frame_px: int) -> np.ndarray:
+    """Evidence accumulated over time ``[N, H, W]`` bool: the candidate regions (:func:`candidate_regions`) of each
+    frame that the flow carries onto a candidate region of the frames ``steps`` before and after it, in at least
+    ``persistence_fraction`` of them (a moving object stays a candidate from frame to frame; a flow error at an
+    occlusion edge comes and goes).
+
+    Args:
+        scaled, known: ``[N, H, W]`` residual in threshold units and where it is reliable.
+        flow: ``flow(i, j)`` -> ``[H, W, 2]`` flow from frame i to frame j.
+    """
+    n = len(scaled)
+    out = np.zeros(scaled.shape, bool)
+    if config.persistence_fraction <= 0:
+        return out
+    min_area_px = config.min_area_fraction * frame_px
+    candidates = [candidate_regions(scaled[i], known[i], min_area_px, config.persistence_min_median)
+                  for i in range(n)]
+    for i in range(n):
+        if not candidates[i].any():
+            continue
+        count, labels = cv2.connectedComponents(candidates[i].astype(np.uint8), connectivity=8)
+        support, available = np.zeros(count), 0
+        for j in [i + s for s in steps] + [i - s for s in steps]:
+            if 0 <= j < n:
+                available += 1
+                carried = warp_by_flow(candidates[j].astype(np.float32), flow(i, j)) >= 0.5
+                overlap = np.bincount(labels[carried], minlength=count) / np.maximum(np.bincount(labels.ravel()), 1)
+                support += overlap >= 0.3
+        keep = support >= config.persistence_fraction * max(available, 1)
+        keep[0] = False
+        out[i] = keep[labels]
+    return out
+
+
 def _disk(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
@@ -245,14 +294,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if progress is not None:
             progress()
     erode = np.ones((5, 5), np.uint8)
+    persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w)
     raw = np.zeros((n, h, w), bool)
     for sweep, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):  # forward, then backward
         for i in sweep:  # a region is also seeded by the mask of the frame gap before (after), carried by the flow
-            carried = None
+            carried = persistent[i].copy()
             j = i + back
             if 0 <= j < n and raw[j].any():
                 warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
-                carried = cv2.erode(warped.astype(np.uint8), erode).astype(bool)
+                carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
             nearby = np.concatenate([seeds_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))])
             raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
                                  config.min_area_fraction * h * w, grow_px, carried)
