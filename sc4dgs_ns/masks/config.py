@@ -58,6 +58,10 @@ class MaskEstimatorConfig:
     min_area_fraction: float = 0.002
     """Moving regions without a flagged track are kept only above this share of the frame and with a residual of
     3x the threshold."""
+    track_seeds: bool = False
+    """Also keep the regions that hold a track flagged as moving. Off by default: flagged tracks at the occlusion
+    edges of a near static object (a pillar before a far background) seed false regions there, and the persistent
+    regions below find the moving objects without them (bench/RESULTS.md, issue 10)."""
     persistence_min_median: float = 1.5
     """Moving regions without a flagged track are also kept where they persist: regions of at least
     min_area_fraction with a median residual of this many thresholds..."""
