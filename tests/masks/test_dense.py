@@ -1,5 +1,6 @@
 """Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
-camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes."""
+camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes; regions
+that persist from frame to frame are kept, flickering ones are not; GrabCut snaps a blurred outline to the edges."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import numpy as np
 import pytest
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
-from sc4dgs_ns.masks.dense import background_residual_px, clean_mask, fill_holes, warp_by_flow
+from sc4dgs_ns.masks.config import MaskEstimatorConfig
+from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, fill_holes,
+                                   persistent_regions, refine_boundary, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -75,3 +78,53 @@ def test_warp_by_flow_moves_a_mask_with_the_flow():
     flow[..., 0] = 5.0  # frame j content is 5 px to the right of frame i's
     seen_from_i = warp_by_flow(mask, flow)
     assert seen_from_i[20:30, 15:25].min() == 1 and seen_from_i.sum() == mask.sum()
+
+
+def test_candidate_regions_need_area_and_a_high_median():
+    scaled = np.zeros((H, W), np.float32)
+    scaled[5:25, 5:25] = 2.0  # large, median 2: a candidate
+    scaled[35:55, 5:25] = 1.2  # large, median 1.2: below the median required
+    scaled[40:43, 60:63] = 9.0  # strong but small
+    out = candidate_regions(scaled, np.ones((H, W), bool), min_area_px=50, min_median=1.5)
+    assert out[5:25, 5:25].all() and out.sum() == 400
+
+
+def test_persistent_regions_keep_what_moves_on_and_drop_flicker():
+    """A blob moving 2 px per frame is a candidate in every frame (and the flow carries it): kept in each frame; a
+    blob in one frame only is dropped."""
+    n, step = 7, 2
+    scaled = np.zeros((n, H, W), np.float32)
+    for i in range(n):
+        scaled[i, 20:32, 10 + 2 * i: 22 + 2 * i] = 3.0
+    scaled[3, 45:57, 50:62] = 3.0  # flicker
+
+    def flow(i: int, j: int) -> np.ndarray:
+        out = np.zeros((H, W, 2), np.float32)
+        out[..., 0] = 2.0 * (j - i)
+        return out
+
+    config = MaskEstimatorConfig()
+    out = persistent_regions(scaled, np.ones((n, H, W), bool), [step, 2 * step], flow, config, H * W)
+    assert all(out[i, 20:32, 10 + 2 * i: 22 + 2 * i].all() for i in range(n))
+    assert not out[3, 45:57, 50:62].any()
+    off = persistent_regions(scaled, np.ones((n, H, W), bool), [step], flow,
+                             MaskEstimatorConfig(persistence_fraction=0.0), H * W)
+    assert not off.any()
+
+
+def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
+    """A red disc on a striped background; masks 2 px too large or too small (as the flow blurs an outline, less
+    than half the band): GrabCut brings them back to the disc."""
+    rng = np.random.default_rng(0)
+    rgb = np.where((np.arange(W) // 8 % 2)[None, :, None] == 0, [40, 120, 200], [60, 180, 90]).astype(np.uint8)
+    rgb = np.repeat(rgb, H, 0)
+    rgb = np.clip(rgb + rng.normal(0, 4, rgb.shape), 0, 255).astype(np.uint8)
+    rows, cols = np.mgrid[:H, :W]
+    radius = np.hypot(rows - 30, cols - 40)
+    disc = radius <= 12
+    rgb[disc] = [220, 40, 40]
+    for blurred in (radius <= 14, radius <= 10):
+        refined = refine_boundary(rgb, blurred, band_px=5)
+        assert (blurred & disc).sum() / (blurred | disc).sum() < 0.75
+        assert (refined & disc).sum() / (refined | disc).sum() > 0.97
+    assert not refine_boundary(rgb, np.zeros((H, W), bool), band_px=5).any()

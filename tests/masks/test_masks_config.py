@@ -21,6 +21,9 @@ def test_defaults_validate():
     ("weak_fraction", 1.5, "--config.masks-estimator.weak-fraction"),
     ("max_inverse_depth_factor", 0.5, "--config.masks-estimator.max-inverse-depth-factor"),
     ("temporal_window", 3, "--config.masks-estimator.temporal-window"),
+    ("boundary_band_fraction", -0.1, "--config.masks-estimator.boundary-band-fraction"),
+    ("persistence_fraction", 1.5, "--config.masks-estimator.persistence-fraction"),
+    ("persistence_min_median", 0.5, "--config.masks-estimator.persistence-min-median"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
