@@ -56,15 +56,15 @@ class MaskEstimatorConfig:
     max_inverse_depth_factor: float = 1.5
     """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
     min_area_fraction: float = 0.002
-    """Moving regions without a flagged track are kept only above this share of the frame and with a residual of
-    3x the threshold."""
+    """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
+    or have a median residual of 3x the threshold."""
     track_seeds: bool = False
     """Also keep the regions that hold a track flagged as moving. Off by default: flagged tracks at the occlusion
     edges of a near static object (a pillar before a far background) seed false regions there, and the persistent
     regions below find the moving objects without them (bench/RESULTS.md, issue 10)."""
     persistence_min_median: float = 1.5
-    """Moving regions without a flagged track are also kept where they persist: regions of at least
-    min_area_fraction with a median residual of this many thresholds..."""
+    """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
+    many thresholds..."""
     persistence_fraction: float = 0.75
     """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
     (0: off)."""

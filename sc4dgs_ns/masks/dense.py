@@ -4,8 +4,11 @@ For a pixel ``x`` of frame i and a static 3D point at inverse depth ``rho`` (cam
 ``p(rho) = pi(K (R K^-1 x~ + rho t))`` with ``(R, t)`` the pose of j relative to i: as ``rho`` runs from 0 (at
 infinity) to the largest static inverse depth it traces a segment of the image. The background residual of the
 flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_residual_px`): zero for any static
-depth, also under a pure rotation (the segment is a point). Thresholded, cleaned and kept where flagged moving tracks
-(or a strong residual) support it, then voted over time (:func:`densify_masks`).
+depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, ... gaps
+before and after it (the smaller residual of the two directions, the largest over the gaps). Regions above the
+threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a
+seed (optionally flagged tracks), carried along by the flow, voted over time and snapped to the colour edges
+(:func:`refine_boundary`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -246,8 +249,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Args:
         rgb: ``[N, H, W, 3]`` uint8 frames. w2c: ``[N, 4, 4]`` calibrated OpenCV world-to-camera. K: ``[3, 3]``.
         max_inverse_depth: ``[N]`` largest inverse depth a static point may have in each frame (camera units).
-        seeds_xy: per frame ``[S_i, 2]`` pixels of the tracks flagged as moving (a moving region needs one, on
-            its frame or on a frame at most ``flow_gap_frames`` away, or a strong residual).
+        seeds_xy: per frame ``[S_i, 2]`` pixels that seed a moving region on their frame or on a frame at most
+            ``flow_gap_frames`` away (the tracks flagged as moving, or none); regions are also kept where they
+            persist or have a strong residual.
         progress: optional callable called once per frame.
 
     Returns:
