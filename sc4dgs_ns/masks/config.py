@@ -62,12 +62,16 @@ class MaskEstimatorConfig:
     """Also keep the regions that hold a track flagged as moving. Off by default: flagged tracks at the occlusion
     edges of a near static object (a pillar before a far background) seed false regions there, and the persistent
     regions below find the moving objects without them (bench/RESULTS.md, issue 10)."""
-    persistence_min_median: float = 1.5
+    persistence_min_median: float = 1.2
     """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
     many thresholds..."""
-    persistence_fraction: float = 0.75
+    persistence_fraction: float = 1.0
     """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
     (0: off)."""
+    hold_frames: int = 12
+    """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
+    are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
+    the background for a while."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
     boundary_band_fraction: float = 0.04
@@ -96,6 +100,7 @@ class MaskEstimatorConfig:
              "must be >= 1"),
             (_finite(self.persistence_fraction) and 0 <= self.persistence_fraction <= 1, "persistence_fraction",
              "must be in [0, 1]"),
+            (self.hold_frames >= 0, "hold_frames", "must be >= 0"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),

@@ -209,6 +209,57 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
     return out
 
 
+def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None
+               ) -> np.ndarray:
+    """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
+    by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (no
+    region of ``raw`` there), for at most ``hold_frames`` frames: an object that slows down (or turns) stops showing against the background for a
+    while but is still there. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    n, h, w = raw.shape
+    out = raw.copy()
+    confirmed = np.zeros_like(raw)
+    for i in range(n):
+        count, labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
+        keep = np.zeros(count, bool)
+        keep[np.unique(labels[persistent[i] & raw[i]])] = True
+        keep[0] = False
+        confirmed[i] = keep[labels]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
+        held = np.zeros_like(raw)
+        age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
+        for i in order:
+            held[i], age[i] = confirmed[i], np.where(confirmed[i], 0.0, np.inf)
+            j = i + back
+            if 0 <= j < n and held[j].any():
+                f = flow(i, j)
+                carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
+                carried = (warp_by_flow(held[j].astype(np.float32), f) >= 0.5) & (carried_age <= hold_frames)
+                count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
+                found = np.zeros(count, bool)  # regions found again on frame i: raw has them (no trail behind)
+                found[np.unique(labels[raw[i] & carried])] = True
+                found[0] = True
+                raw_count, raw_labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
+                again = np.zeros(raw_count, bool)  # ... their regions on frame i, confirmed from now on
+                again[np.unique(raw_labels[raw[i] & carried])] = True
+                again[0] = False
+                held[i] |= again[raw_labels]
+                shrunk = np.zeros(count, bool)  # found again, but smaller than carried: the union
+                areas = np.bincount(labels.ravel(), minlength=count)
+                inside = np.bincount(labels[held[i]], minlength=count)
+                shrunk[found & (inside < 0.7 * areas)] = True
+                shrunk[0] = False
+                held[i] |= shrunk[labels]
+                carried = ~found[labels]
+                if refine is not None and (carried | shrunk[labels]).any():
+                    carried = refine(i, carried | shrunk[labels]) & ~held[i]
+                held[i] |= carried
+                age[i] = np.where(again[raw_labels], 0.0, np.where(carried, carried_age, age[i]))
+        out |= held
+    return out
+
+
 def _disk(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
@@ -319,9 +370,12 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 if 0 <= j < n:
                     votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
             masks[i] = np.mean(votes, axis=0) >= 0.5
+    band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
     if config.boundary_band_fraction > 0:
-        band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
         masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
+    if config.hold_frames > 0:
+        refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
+        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], gap, config.hold_frames, refine)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
