@@ -1,6 +1,7 @@
 """Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
 camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes; regions
-that persist from frame to frame are kept, flickering ones are not; GrabCut snaps a blurred outline to the edges."""
+that persist from frame to frame are kept, flickering ones are not, and confirmed ones are held through the frames
+where they vanish; GrabCut snaps a blurred outline to the edges."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, fill_holes,
-                                   persistent_regions, refine_boundary, warp_by_flow)
+                                   hold_masks, persistent_regions, refine_boundary, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -128,3 +129,27 @@ def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
         assert (blurred & disc).sum() / (blurred | disc).sum() < 0.75
         assert (refined & disc).sum() / (refined | disc).sum() > 0.97
     assert not refine_boundary(rgb, np.zeros((H, W), bool), band_px=5).any()
+
+
+def test_hold_masks_carries_a_confirmed_region_for_a_while():
+    """A blob moving 1 px per frame is found on frames 0-3 only (confirmed there) and an unconfirmed speck on frame
+    1: the blob is carried on through frames 4.. 4 + hold_frames - 1 along the flow, the speck is not."""
+    n, gap, hold = 12, 2, 4
+    raw = np.zeros((n, H, W), bool)
+    for i in range(4):
+        raw[i, 20:30, 10 + i: 20 + i] = True
+    raw[1, 50:53, 60:63] = True
+    persistent = np.zeros_like(raw)
+    persistent[:4, 25, 15:18] = True
+
+    def flow(i: int, j: int) -> np.ndarray:
+        out = np.zeros((H, W, 2), np.float32)
+        out[..., 0] = float(j - i)
+        return out
+
+    out = hold_masks(raw, persistent, flow, gap, hold)
+    assert (out[:4] == raw[:4]).all()
+    for i in range(4, 4 + hold):
+        assert out[i, 20:30, 10 + i: 20 + i].all() and out[i].sum() == 100
+    assert not out[4 + hold:].any()
+    assert not hold_masks(raw, np.zeros_like(raw), flow, gap, hold)[4:].any()
