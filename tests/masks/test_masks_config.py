@@ -24,6 +24,7 @@ def test_defaults_validate():
     ("boundary_band_fraction", -0.1, "--config.masks-estimator.boundary-band-fraction"),
     ("persistence_fraction", 1.5, "--config.masks-estimator.persistence-fraction"),
     ("persistence_min_median", 0.5, "--config.masks-estimator.persistence-min-median"),
+    ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
