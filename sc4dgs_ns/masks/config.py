@@ -56,10 +56,27 @@ class MaskEstimatorConfig:
     max_inverse_depth_factor: float = 1.5
     """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
     min_area_fraction: float = 0.002
-    """Moving regions without a flagged track are kept only above this share of the frame and with a residual of
-    3x the threshold."""
+    """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
+    or have a median residual of 3x the threshold."""
+    track_seeds: bool = False
+    """Also keep the regions that hold a track flagged as moving. Off by default: flagged tracks at the occlusion
+    edges of a near static object (a pillar before a far background) seed false regions there, and the persistent
+    regions below find the moving objects without them (bench/RESULTS.md, issue 10)."""
+    persistence_min_median: float = 1.2
+    """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
+    many thresholds..."""
+    persistence_fraction: float = 1.0
+    """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
+    (0: off)."""
+    hold_frames: int = 12
+    """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
+    are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
+    the background for a while."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
+    boundary_band_fraction: float = 0.04
+    """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
+    around their outline (0: off): the flow blurs an object's outline by a few pixels."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
@@ -79,7 +96,14 @@ class MaskEstimatorConfig:
              "must be in [0, 1]"),
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),
             (_finite(self.grow_fraction) and 0 <= self.grow_fraction <= 1, "grow_fraction", "must be in [0, 1]"),
+            (_finite(self.persistence_min_median) and self.persistence_min_median >= 1, "persistence_min_median",
+             "must be >= 1"),
+            (_finite(self.persistence_fraction) and 0 <= self.persistence_fraction <= 1, "persistence_fraction",
+             "must be in [0, 1]"),
+            (self.hold_frames >= 0, "hold_frames", "must be >= 0"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
+            (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
+             "boundary_band_fraction", "must be in [0, 0.2]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
         ]
         for ok, name, requirement in checks:

@@ -4,8 +4,11 @@ For a pixel ``x`` of frame i and a static 3D point at inverse depth ``rho`` (cam
 ``p(rho) = pi(K (R K^-1 x~ + rho t))`` with ``(R, t)`` the pose of j relative to i: as ``rho`` runs from 0 (at
 infinity) to the largest static inverse depth it traces a segment of the image. The background residual of the
 flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_residual_px`): zero for any static
-depth, also under a pure rotation (the segment is a point). Thresholded, cleaned and kept where flagged moving tracks
-(or a strong residual) support it, then voted over time (:func:`densify_masks`).
+depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, ... gaps
+before and after it (the smaller residual of the two directions, the largest over the gaps). Regions above the
+threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a
+seed (optionally flagged tracks), carried along by the flow, voted over time and snapped to the colour edges
+(:func:`refine_boundary`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -157,6 +160,138 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
     return fill_holes(grown[labels])
 
 
+def candidate_regions(scaled: np.ndarray, known: np.ndarray, min_area_px: float, min_median: float) -> np.ndarray:
+    """``[H, W]`` bool: the connected regions of ``scaled`` ``[H, W]`` (background residual in units of its
+    threshold, reliable where ``known``) above 1, opened (3x3), at least ``min_area_px`` large and with a median of
+    at least ``min_median``."""
+    kernel = np.ones((3, 3), np.uint8)
+    above = cv2.morphologyEx((known & (scaled > 1.0)).astype(np.uint8), cv2.MORPH_OPEN, kernel)
+    count, labels, areas, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    keep = np.zeros(count, bool)
+    for label in np.flatnonzero(areas[:, cv2.CC_STAT_AREA] >= max(min_area_px, 1)):
+        if label > 0 and np.median(scaled[labels == label]) >= min_median:
+            keep[label] = True
+    return keep[labels]
+
+
+def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], flow, config: MaskEstimatorConfig,
+                       frame_px: int) -> np.ndarray:
+    """Evidence accumulated over time ``[N, H, W]`` bool: the candidate regions (:func:`candidate_regions`) of each
+    frame that the flow carries onto a candidate region of the frames ``steps`` before and after it, in at least
+    ``persistence_fraction`` of them (a moving object stays a candidate from frame to frame; a flow error at an
+    occlusion edge comes and goes).
+
+    Args:
+        scaled, known: ``[N, H, W]`` residual in threshold units and where it is reliable.
+        flow: ``flow(i, j)`` -> ``[H, W, 2]`` flow from frame i to frame j.
+    """
+    n = len(scaled)
+    out = np.zeros(scaled.shape, bool)
+    if config.persistence_fraction <= 0:
+        return out
+    min_area_px = config.min_area_fraction * frame_px
+    candidates = [candidate_regions(scaled[i], known[i], min_area_px, config.persistence_min_median)
+                  for i in range(n)]
+    for i in range(n):
+        if not candidates[i].any():
+            continue
+        count, labels = cv2.connectedComponents(candidates[i].astype(np.uint8), connectivity=8)
+        support, available = np.zeros(count), 0
+        for j in [i + s for s in steps] + [i - s for s in steps]:
+            if 0 <= j < n:
+                available += 1
+                carried = warp_by_flow(candidates[j].astype(np.float32), flow(i, j)) >= 0.5
+                overlap = np.bincount(labels[carried], minlength=count) / np.maximum(np.bincount(labels.ravel()), 1)
+                support += overlap >= 0.3
+        keep = support >= config.persistence_fraction * max(available, 1)
+        keep[0] = False
+        out[i] = keep[labels]
+    return out
+
+
+def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None
+               ) -> np.ndarray:
+    """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
+    by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (no
+    region of ``raw`` there), for at most ``hold_frames`` frames: an object that slows down (or turns) stops showing against the background for a
+    while but is still there. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    n, h, w = raw.shape
+    out = raw.copy()
+    confirmed = np.zeros_like(raw)
+    for i in range(n):
+        count, labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
+        keep = np.zeros(count, bool)
+        keep[np.unique(labels[persistent[i] & raw[i]])] = True
+        keep[0] = False
+        confirmed[i] = keep[labels]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
+        held = np.zeros_like(raw)
+        age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
+        for i in order:
+            held[i], age[i] = confirmed[i], np.where(confirmed[i], 0.0, np.inf)
+            j = i + back
+            if 0 <= j < n and held[j].any():
+                f = flow(i, j)
+                carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
+                carried = (warp_by_flow(held[j].astype(np.float32), f) >= 0.5) & (carried_age <= hold_frames)
+                count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
+                found = np.zeros(count, bool)  # regions found again on frame i: raw has them (no trail behind)
+                found[np.unique(labels[raw[i] & carried])] = True
+                found[0] = True
+                raw_count, raw_labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
+                again = np.zeros(raw_count, bool)  # ... their regions on frame i, confirmed from now on
+                again[np.unique(raw_labels[raw[i] & carried])] = True
+                again[0] = False
+                held[i] |= again[raw_labels]
+                shrunk = np.zeros(count, bool)  # found again, but smaller than carried: the union
+                areas = np.bincount(labels.ravel(), minlength=count)
+                inside = np.bincount(labels[held[i]], minlength=count)
+                shrunk[found & (inside < 0.7 * areas)] = True
+                shrunk[0] = False
+                held[i] |= shrunk[labels]
+                carried = ~found[labels]
+                if refine is not None and (carried | shrunk[labels]).any():
+                    carried = refine(i, carried | shrunk[labels]) & ~held[i]
+                held[i] |= carried
+                age[i] = np.where(again[raw_labels], 0.0, np.where(carried, carried_age, age[i]))
+        out |= held
+    return out
+
+
+def _disk(radius_px: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+
+
+def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 3) -> np.ndarray:
+    """``mask`` ``[H, W]`` bool snapped to the colour edges of ``rgb`` ``[H, W, 3]`` uint8 (OpenCV GrabCut): the
+    mask eroded by ``band_px // 2`` is surely moving, the pixels more than ``band_px`` outside it surely static,
+    between them GrabCut decides from colour models of both sides (the flow blurs an object's outline by a few
+    pixels). Runs on the bounding box of the band plus a margin of static pixels."""
+    if mask.sum() < 16 or band_px < 1:
+        return mask
+    h, w = mask.shape
+    ring = cv2.dilate(mask.astype(np.uint8), _disk(band_px)).astype(bool)
+    rows, cols = np.flatnonzero(ring.any(1)), np.flatnonzero(ring.any(0))
+    margin = 3 * band_px
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, h)
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, w)
+    crop = mask[r0:r1, c0:c1]
+    labels = np.full(crop.shape, cv2.GC_BGD, np.uint8)
+    labels[ring[r0:r1, c0:c1]] = cv2.GC_PR_BGD
+    labels[crop] = cv2.GC_PR_FGD
+    labels[cv2.erode(crop.astype(np.uint8), _disk(max(band_px // 2, 1))).astype(bool)] = cv2.GC_FGD
+    if not (labels == cv2.GC_BGD).any() or not (labels == cv2.GC_FGD).any():
+        return mask
+    background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
+    bgr = np.ascontiguousarray(rgb[r0:r1, c0:c1, ::-1])
+    cv2.grabCut(bgr, labels, None, background, foreground, iterations, cv2.GC_INIT_WITH_MASK)
+    out = np.zeros_like(mask)
+    out[r0:r1, c0:c1] = (labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD)
+    return out
+
+
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
                   seeds_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
                   ) -> tuple[np.ndarray, dict]:
@@ -165,8 +300,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Args:
         rgb: ``[N, H, W, 3]`` uint8 frames. w2c: ``[N, 4, 4]`` calibrated OpenCV world-to-camera. K: ``[3, 3]``.
         max_inverse_depth: ``[N]`` largest inverse depth a static point may have in each frame (camera units).
-        seeds_xy: per frame ``[S_i, 2]`` pixels of the tracks flagged as moving (a moving region needs one, on
-            its frame or on a frame at most ``flow_gap_frames`` away, or a strong residual).
+        seeds_xy: per frame ``[S_i, 2]`` pixels that seed a moving region on their frame or on a frame at most
+            ``flow_gap_frames`` away (the tracks flagged as moving, or none); regions are also kept where they
+            persist or have a strong residual.
         progress: optional callable called once per frame.
 
     Returns:
@@ -185,16 +321,17 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return flows[(i, j)]
 
     def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """Background residual [H, W] of frame i against the frames ``step`` before and after it (mean over the
-        reliable ones, 0 where none) and where one was reliable [H, W]."""
-        sums, counts = np.zeros((h, w)), np.zeros((h, w))
+        """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
+        the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
+        is dragged along; 0 where none) and where one was reliable [H, W]."""
+        best = np.full((h, w), np.inf)
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
                 r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
-                sums += np.where(reliable, np.minimum(r, 1e6), 0.0)
-                counts += reliable
-        return sums / np.maximum(counts, 1), counts > 0
+                best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
+        known = np.isfinite(best)
+        return np.where(known, best, 0.0), known
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
     scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
@@ -212,14 +349,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if progress is not None:
             progress()
     erode = np.ones((5, 5), np.uint8)
+    persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w)
     raw = np.zeros((n, h, w), bool)
     for sweep, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):  # forward, then backward
         for i in sweep:  # a region is also seeded by the mask of the frame gap before (after), carried by the flow
-            carried = None
+            carried = persistent[i].copy()
             j = i + back
             if 0 <= j < n and raw[j].any():
                 warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
-                carried = cv2.erode(warped.astype(np.uint8), erode).astype(bool)
+                carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
             nearby = np.concatenate([seeds_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))])
             raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
                                  config.min_area_fraction * h * w, grow_px, carried)
@@ -232,6 +370,12 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 if 0 <= j < n:
                     votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
             masks[i] = np.mean(votes, axis=0) >= 0.5
+    band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
+    if config.boundary_band_fraction > 0:
+        masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
+    if config.hold_frames > 0:
+        refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
+        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], gap, config.hold_frames, refine)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
