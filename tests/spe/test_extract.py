@@ -238,6 +238,19 @@ def test_larger_frames_hold_more_points() -> None:
     assert point_budget(SpeConfig(points_per_megapixel=0), 1920, 1080) == (100, 90)
 
 
+def _drift_from_true_motion(points, step: np.ndarray) -> np.ndarray:
+    """Per later sighting of each track: distance (px) from where the true motion ``step`` [2] px a frame carries its
+    first sighting."""
+    frame, ids, uv = points.observations()
+    first = {}
+    errors = []
+    for f, pid, xy in zip(frame, ids, uv):
+        f0, xy0 = first.setdefault(pid, (f, xy))
+        if f != f0:
+            errors.append(np.linalg.norm(xy - xy0 - (f - f0) * step))
+    return np.array(errors)
+
+
 def test_tiny_frames_get_pixel_sizes_in_proportion() -> None:
     """A 96x72 video: the pixel sizes shrunk to its width (SpeConfig.sized_for) hold about twice the points of the
     sizes meant for larger frames (measured 44 vs 23 a frame), tracked as accurately (median 0.05 px from the true
@@ -247,13 +260,7 @@ def test_tiny_frames_get_pixel_sizes_in_proportion() -> None:
     sized = extract_structural_points(frames, SpeConfig(), progress=False)
     fixed = extract_structural_points(frames, SpeConfig(small_frame_width_px=0), progress=False)
     assert sized.counts()[2:].mean() > 1.5 * fixed.counts()[2:].mean()
-    frame, ids, uv = sized.observations()
-    first = {}
-    errors = []
-    for f, pid, xy in zip(frame, ids, uv):
-        f0, xy0 = first.setdefault(pid, (f, xy))
-        if f != f0:
-            errors.append(np.linalg.norm(xy - xy0 - (f - f0) * step))
+    errors = _drift_from_true_motion(sized, step)
     assert np.median(errors) < 0.1 and np.quantile(errors, 0.95) < 0.25
     assert SpeConfig.from_json(sized.config_json) == SpeConfig()
 
@@ -270,13 +277,7 @@ def test_blurred_tiny_frames_fill_up_with_corners() -> None:
     filled = extract_structural_points(frames, SpeConfig(), progress=False)
     edges_only = extract_structural_points(frames, SpeConfig(corner_fill_quality=0), progress=False)
     assert filled.counts()[2:].mean() > 3 * edges_only.counts()[2:].mean()
-    frame, ids, uv = filled.observations()
-    first = {}
-    errors = []
-    for f, pid, xy in zip(frame, ids, uv):
-        f0, xy0 = first.setdefault(pid, (f, xy))
-        if f != f0:
-            errors.append(np.linalg.norm(xy - xy0 - (f - f0) * step))
+    errors = _drift_from_true_motion(filled, step)
     assert np.median(errors) < 0.1 and np.quantile(errors, 0.95) < 0.4
     wide = make_frames(np.stack([cv2.GaussianBlur(f, (0, 0), 2.5)
                                  for f in translated_video(4, 150, 200, tuple(step), seed=5)]))
