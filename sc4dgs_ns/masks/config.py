@@ -36,6 +36,10 @@ class MaskEstimatorConfig:
     """Floor of the reprojection threshold (pixels)."""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
+    carry_gap_frames: int = 1
+    """Masks are carried from frame to frame (seeding, holding, temporal vote) along the flow over this gap: 1
+    links every frame with its neighbours (with the flow gap of 2 alone, the even and the odd frames would form
+    two chains that never exchange a mask)."""
     rotation_compensated: bool = True
     """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
     the parallax and what moves)."""
@@ -72,6 +76,10 @@ class MaskEstimatorConfig:
     """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
     are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
     the background for a while."""
+    hold_track_backing: bool = True
+    """A carried region that holds a sighting of a track flagged as moving is held as long as such sightings
+    last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
+    object where the object moves too slowly for the flow to show it."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
     boundary_band_fraction: float = 0.04
@@ -88,6 +96,7 @@ class MaskEstimatorConfig:
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
             *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,

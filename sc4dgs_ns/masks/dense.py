@@ -209,12 +209,14 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
     return out
 
 
-def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None
-               ) -> np.ndarray:
+def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
+               backing: np.ndarray | None = None) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (no
-    region of ``raw`` there), for at most ``hold_frames`` frames: an object that slows down (or turns) stops showing against the background for a
-    while but is still there. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    region of ``raw`` there), for at most ``hold_frames`` frames: an object that slows down (or turns) stops
+    showing against the background for a while but is still there. A carried region that holds a pixel of
+    ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
+    count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.zeros_like(raw)
@@ -235,18 +237,20 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 f = flow(i, j)
                 carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
-                carried = (warp_by_flow(held[j].astype(np.float32), f) >= 0.5) & (carried_age <= hold_frames)
+                carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
+                if backing is not None:
+                    carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
+                carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
-                found = np.zeros(count, bool)  # regions found again on frame i: raw has them (no trail behind)
-                found[np.unique(labels[raw[i] & carried])] = True
-                found[0] = True
+                areas = np.bincount(labels.ravel(), minlength=count)
+                found = np.bincount(labels[raw[i] & carried], minlength=count) >= 0.1 * areas
+                found[0] = True  # regions found again on frame i: raw covers a tenth of them (no trail behind)
                 raw_count, raw_labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
                 again = np.zeros(raw_count, bool)  # ... their regions on frame i, confirmed from now on
-                again[np.unique(raw_labels[raw[i] & carried])] = True
+                again[np.unique(raw_labels[raw[i] & carried & found[labels]])] = True
                 again[0] = False
                 held[i] |= again[raw_labels]
-                shrunk = np.zeros(count, bool)  # found again, but smaller than carried: the union
-                areas = np.bincount(labels.ravel(), minlength=count)
+                shrunk = np.zeros(count, bool)  # found again, but smaller than carried: the union, found too
                 inside = np.bincount(labels[held[i]], minlength=count)
                 shrunk[found & (inside < 0.7 * areas)] = True
                 shrunk[0] = False
@@ -255,8 +259,27 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 if refine is not None and (carried | shrunk[labels]).any():
                     carried = refine(i, carried | shrunk[labels]) & ~held[i]
                 held[i] |= carried
-                age[i] = np.where(again[raw_labels], 0.0, np.where(carried, carried_age, age[i]))
+                age[i] = np.where(again[raw_labels] | shrunk[labels], 0.0,
+                                  np.where(carried, carried_age, age[i]))
         out |= held
+    return out
+
+
+def _regions_holding(mask: np.ndarray, marks: np.ndarray) -> np.ndarray:
+    """``[H, W]`` bool: the connected regions of ``mask`` ``[H, W]`` bool that hold a pixel of ``marks``."""
+    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    keep = np.zeros(count, bool)
+    keep[np.unique(labels[mask & marks])] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def _marks(xy: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``[H, W]`` bool: the pixels holding the points ``xy`` ``[S, 2]`` (pixel convention) that are inside."""
+    out = np.zeros((h, w), bool)
+    cols, rows = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    out[rows[inside], cols[inside]] = True
     return out
 
 
@@ -293,16 +316,17 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
 
 
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
-                  seeds_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
+                  moving_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
                   ) -> tuple[np.ndarray, dict]:
     """Pixel motion masks of a video.
 
     Args:
         rgb: ``[N, H, W, 3]`` uint8 frames. w2c: ``[N, 4, 4]`` calibrated OpenCV world-to-camera. K: ``[3, 3]``.
         max_inverse_depth: ``[N]`` largest inverse depth a static point may have in each frame (camera units).
-        seeds_xy: per frame ``[S_i, 2]`` pixels that seed a moving region on their frame or on a frame at most
-            ``flow_gap_frames`` away (the tracks flagged as moving, or none); regions are also kept where they
-            persist or have a strong residual.
+        moving_xy: per frame ``[S_i, 2]`` pixels of the tracks flagged as moving (pixel convention): they back
+            the regions carried by ``hold_track_backing``, and with ``track_seeds`` they seed a moving region on
+            their frame or on a frame at most ``flow_gap_frames`` away; regions are also kept where they persist or
+            have a strong residual.
         progress: optional callable called once per frame.
 
     Returns:
@@ -351,14 +375,16 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     erode = np.ones((5, 5), np.uint8)
     persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w)
     raw = np.zeros((n, h, w), bool)
-    for sweep, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):  # forward, then backward
-        for i in sweep:  # a region is also seeded by the mask of the frame gap before (after), carried by the flow
+    carry = max(1, min(config.carry_gap_frames, n - 1))
+    for sweep, back in ((range(n), -carry), (range(n - 1, -1, -1), carry)):  # forward, then backward
+        for i in sweep:  # a region is also seeded by the mask of the frame carry before (after), carried by the flow
             carried = persistent[i].copy()
             j = i + back
             if 0 <= j < n and raw[j].any():
                 warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
                 carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
-            nearby = np.concatenate([seeds_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))])
+            nearby = np.concatenate([moving_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))]
+                                    ) if config.track_seeds else np.zeros((0, 2))
             raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
                                  config.min_area_fraction * h * w, grow_px, carried)
     masks = raw
@@ -366,7 +392,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         masks = np.zeros_like(raw)
         for i in range(n):
             votes = [raw[i].astype(np.float32)]
-            for j in (i - gap, i + gap):
+            for j in (i - carry, i + carry):
                 if 0 <= j < n:
                     votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
             masks[i] = np.mean(votes, axis=0) >= 0.5
@@ -375,7 +401,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
     if config.hold_frames > 0:
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
-        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], gap, config.hold_frames, refine)
+        backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
+        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))

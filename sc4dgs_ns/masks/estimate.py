@@ -101,9 +101,9 @@ def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: Solve
     static_points = result.points[result.point_valid & ~moving[kept]]  # [P, 3] world
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
     rho_max = max_inverse_depths(result.w2c, static_points, settings.max_inverse_depth_factor)
-    seeds = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]
-                                    & settings.track_seeds] for i in range(len(rgb))]
-    return densify_masks(rgb, result.w2c, K, rho_max, seeds, settings, progress=progress)
+    moving_xy = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
+                 for i in range(len(rgb))]
+    return densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress)
 
 
 def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
