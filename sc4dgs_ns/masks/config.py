@@ -43,9 +43,13 @@ class MaskEstimatorConfig:
     rotation_compensated: bool = True
     """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
     the parallax and what moves)."""
-    flow_gap_levels: int = 2
+    flow_gap_levels: int = 3
     """Also compare each frame with the frames 2, 4, ... x flow_gap_frames away (this many gaps in all: slow
     objects show over longer gaps) and keep the largest residual, each in units of its own threshold."""
+    gap_growth_cap: float = 2.5
+    """A pixel's residual at a doubled gap counts only up to this many times its residual at the gap before (in
+    threshold units): a moving object's residual grows about linearly with the gap, while the flow's failures at
+    long gaps (large disocclusions before a near object) appear at one gap alone."""
     flow_sigmas: float = 4.0
     """A pixel is moving where its flow misses the calibrated cameras' prediction (any depth in front of the
     camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
@@ -99,6 +103,7 @@ class MaskEstimatorConfig:
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
             *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
+            (_finite(self.gap_growth_cap) and self.gap_growth_cap >= 1, "gap_growth_cap", "must be >= 1"),
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,
              "max_inverse_depth_factor", "must be >= 1"),
             (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",

@@ -228,7 +228,7 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
         confirmed[i] = keep[labels]
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
-        held = np.zeros_like(raw)
+        held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
         age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
         for i in order:
             held[i], age[i] = confirmed[i], np.where(confirmed[i], 0.0, np.inf)
@@ -243,8 +243,8 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
-                found = np.bincount(labels[raw[i] & carried], minlength=count) >= 0.1 * areas
-                found[0] = True  # regions found again on frame i: raw covers a tenth of them (no trail behind)
+                found = np.bincount(labels[raw[i] & carried], minlength=count) >= 0.5 * areas
+                found[0] = True  # regions found again on frame i: raw covers half of them (no trail behind)
                 raw_count, raw_labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
                 again = np.zeros(raw_count, bool)  # ... their regions on frame i, confirmed from now on
                 again[np.unique(raw_labels[raw[i] & carried & found[labels]])] = True
@@ -254,14 +254,14 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 inside = np.bincount(labels[held[i]], minlength=count)
                 shrunk[found & (inside < 0.7 * areas)] = True
                 shrunk[0] = False
-                held[i] |= shrunk[labels]
                 carried = ~found[labels]
-                if refine is not None and (carried | shrunk[labels]).any():
-                    carried = refine(i, carried | shrunk[labels]) & ~held[i]
-                held[i] |= carried
-                age[i] = np.where(again[raw_labels] | shrunk[labels], 0.0,
-                                  np.where(carried, carried_age, age[i]))
-        out |= held
+                added = carried | shrunk[labels]
+                shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
+                held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
+                age[i] = np.where(again[raw_labels], 0.0, np.where(carried, carried_age, age[i]))
+            else:
+                shown[i] = held[i]
+        out |= shown
     return out
 
 
@@ -363,11 +363,16 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     thresholds = []
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
+        shorter = None  # the previous (half) gap's residual in threshold units
         for step in steps:
             residual, reliable = residual_at(i, step)
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
-            scaled[i] = np.maximum(scaled[i], np.where(reliable, residual / threshold, 0.0))
+            level = np.where(reliable, residual / threshold, 0.0)
+            if shorter is not None:  # a moving pixel's residual grows about linearly with the gap; a flow
+                level = np.minimum(level, config.gap_growth_cap * shorter)  # failure at a long gap jumps
+            scaled[i] = np.maximum(scaled[i], level)
+            shorter = level
             known[i] |= reliable
             thresholds.append(threshold)
         if progress is not None:
