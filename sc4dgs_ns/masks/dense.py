@@ -4,11 +4,13 @@ For a pixel ``x`` of frame i and a static 3D point at inverse depth ``rho`` (cam
 ``p(rho) = pi(K (R K^-1 x~ + rho t))`` with ``(R, t)`` the pose of j relative to i: as ``rho`` runs from 0 (at
 infinity) to the largest static inverse depth it traces a segment of the image. The background residual of the
 flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_residual_px`): zero for any static
-depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, ... gaps
-before and after it (the smaller residual of the two directions, the largest over the gaps). Regions above the
-threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a
-seed (optionally flagged tracks), carried along by the flow, voted over time and snapped to the colour edges
-(:func:`refine_boundary`) (:func:`densify_masks`).
+depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
+gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
+believed only as far as the shorter one supports it: :func:`combine_gaps`). Regions above the threshold are kept
+where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a seed (optionally flagged
+tracks), carried along by the flow from frame to frame, voted over time, snapped to the colour edges
+(:func:`refine_boundary`) and held through the frames where they vanish, for longer where tracks flagged as moving
+still mark them (:func:`hold_masks`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -105,6 +107,19 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
 def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     z = np.maximum(cam[:, 2:], MIN_Z)
     return (cam[:, :2] / z) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+
+
+def combine_gaps(levels: np.ndarray, growth_cap: float) -> np.ndarray:
+    """One residual ``[H, W]`` from the residuals ``levels`` ``[L, H, W]`` (threshold units, 0 where unreliable) at
+    the gaps g, 2g, 4g, ...: the largest, each gap counting only up to ``growth_cap`` x the (capped) value of the gap
+    before it. A moving pixel's residual grows about linearly with the gap; where the flow fails at a long gap
+    alone (a large disocclusion beside a near object) it jumps, and is not believed."""
+    capped = levels[0]
+    out = capped
+    for level in levels[1:]:
+        capped = np.minimum(level, growth_cap * capped)
+        out = np.maximum(out, capped)
+    return out
 
 
 def fill_holes(mask: np.ndarray) -> np.ndarray:
@@ -363,18 +378,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     thresholds = []
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
-        shorter = None  # the previous (half) gap's residual in threshold units
+        levels = []
         for step in steps:
             residual, reliable = residual_at(i, step)
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
-            level = np.where(reliable, residual / threshold, 0.0)
-            if shorter is not None:  # a moving pixel's residual grows about linearly with the gap; a flow
-                level = np.minimum(level, config.gap_growth_cap * shorter)  # failure at a long gap jumps
-            scaled[i] = np.maximum(scaled[i], level)
-            shorter = level
+            levels.append(np.where(reliable, residual / threshold, 0.0))
             known[i] |= reliable
             thresholds.append(threshold)
+        scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
         if progress is not None:
             progress()
     erode = np.ones((5, 5), np.uint8)

@@ -10,7 +10,7 @@ import pytest
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, fill_holes,
+from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps, fill_holes,
                                    hold_masks, persistent_regions, refine_boundary, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -153,3 +153,50 @@ def test_hold_masks_carries_a_confirmed_region_for_a_while():
         assert out[i, 20:30, 10 + i: 20 + i].all() and out[i].sum() == 100
     assert not out[4 + hold:].any()
     assert not hold_masks(raw, np.zeros_like(raw), flow, gap, hold)[4:].any()
+
+
+def test_hold_masks_keeps_a_region_while_flagged_tracks_mark_it():
+    """The same blob, found on frames 0-3 only: with a flagged track's sightings on it (frames 4-9), it is held
+    through those frames and hold_frames more; without them, hold_frames only."""
+    n, gap, hold = 16, 1, 3
+    raw = np.zeros((n, H, W), bool)
+    for i in range(4):
+        raw[i, 20:30, 10 + i: 20 + i] = True
+    persistent = raw.copy()
+    backing = np.zeros_like(raw)
+    for i in range(4, 10):
+        backing[i, 25, 15 + i] = True
+
+    def flow(i: int, j: int) -> np.ndarray:
+        out = np.zeros((H, W, 2), np.float32)
+        out[..., 0] = float(j - i)
+        return out
+
+    held = hold_masks(raw, persistent, flow, gap, hold, backing=backing)
+    assert all(held[i, 20:30, 10 + i: 20 + i].all() and held[i].sum() == 100 for i in range(4, 10 + hold))
+    assert not held[10 + hold:].any()
+    assert not hold_masks(raw, persistent, flow, gap, hold)[4 + hold:].any()
+
+
+def test_hold_masks_leaves_no_trail_behind_a_region_found_again():
+    """A blob found on every frame, moving 2 px per frame while the flow (the background's) is zero: each frame's
+    mask is that frame's blob, not the union of the blob's past positions carried along."""
+    n, gap, hold = 8, 1, 6
+    raw = np.zeros((n, H, W), bool)
+    for i in range(n):
+        raw[i, 20:30, 10 + 2 * i: 20 + 2 * i] = True
+    out = hold_masks(raw, raw.copy(), lambda i, j: np.zeros((H, W, 2), np.float32), gap, hold,
+                     backing=raw.copy())
+    assert (out == raw).all()
+
+
+def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():
+    """A slow object's residual doubling with the gap counts in full; a flow failure at the longest gap alone does
+    not count; the cap compounds over the gaps."""
+    slow = np.array([0.4, 0.8, 1.6]).reshape(3, 1, 1)
+    assert combine_gaps(slow, 2.5)[0, 0] == pytest.approx(1.6)
+    failure = np.array([0.1, 0.1, 5.0]).reshape(3, 1, 1)
+    assert combine_gaps(failure, 2.5)[0, 0] == pytest.approx(0.25)
+    jumps = np.array([0.1, 9.0, 9.0]).reshape(3, 1, 1)
+    assert combine_gaps(jumps, 2.0)[0, 0] == pytest.approx(0.4)
+    assert combine_gaps(np.array([3.0, 0.0, 0.0]).reshape(3, 1, 1), 2.5)[0, 0] == pytest.approx(3.0)
