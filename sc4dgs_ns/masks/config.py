@@ -73,9 +73,9 @@ class MaskEstimatorConfig:
     persistence_min_median: float = 1.2
     """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
     many thresholds..."""
-    persistence_fraction: float = 1.0
-    """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
-    (0: off)."""
+    persistence_fraction: float = 0.66
+    """... that the flow carries onto such a region in this fraction of the frames 1, 2, 4, ... gaps before and
+    after (0: off; at the longest gap the flow often loses a small object, so not all of them)."""
     hold_frames: int = 12
     """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
     are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
