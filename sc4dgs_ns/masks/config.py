@@ -36,12 +36,20 @@ class MaskEstimatorConfig:
     """Floor of the reprojection threshold (pixels)."""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
+    carry_gap_frames: int = 1
+    """Masks are carried from frame to frame (seeding, holding, temporal vote) along the flow over this gap: 1
+    links every frame with its neighbours (with the flow gap of 2 alone, the even and the odd frames would form
+    two chains that never exchange a mask)."""
     rotation_compensated: bool = True
     """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
     the parallax and what moves)."""
-    flow_gap_levels: int = 2
+    flow_gap_levels: int = 3
     """Also compare each frame with the frames 2, 4, ... x flow_gap_frames away (this many gaps in all: slow
     objects show over longer gaps) and keep the largest residual, each in units of its own threshold."""
+    gap_growth_cap: float = 2.5
+    """A pixel's residual at a doubled gap counts only up to this many times its residual at the gap before (in
+    threshold units): a moving object's residual grows about linearly with the gap, while the flow's failures at
+    long gaps (large disocclusions before a near object) appear at one gap alone."""
     flow_sigmas: float = 4.0
     """A pixel is moving where its flow misses the calibrated cameras' prediction (any depth in front of the
     camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
@@ -65,13 +73,17 @@ class MaskEstimatorConfig:
     persistence_min_median: float = 1.2
     """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
     many thresholds..."""
-    persistence_fraction: float = 1.0
-    """... that the flow carries onto such a region in this fraction of the frames 1, 2, ... gaps before and after
-    (0: off)."""
+    persistence_fraction: float = 0.66
+    """... that the flow carries onto such a region in this fraction of the frames 1, 2, 4, ... gaps before and
+    after (0: off; at the longest gap the flow often loses a small object, so not all of them)."""
     hold_frames: int = 12
     """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
     are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
     the background for a while."""
+    hold_track_backing: bool = True
+    """A carried region that holds a sighting of a track flagged as moving is held as long as such sightings
+    last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
+    object where the object moves too slowly for the flow to show it."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
     boundary_band_fraction: float = 0.04
@@ -88,8 +100,10 @@ class MaskEstimatorConfig:
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
             *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
+            (_finite(self.gap_growth_cap) and self.gap_growth_cap >= 1, "gap_growth_cap", "must be >= 1"),
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,
              "max_inverse_depth_factor", "must be >= 1"),
             (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",
