@@ -53,6 +53,12 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
+    static_match_margin: float = 0.0
+    """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
+    frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of
+    the flow's own match (0: off): the flow is dragged at occlusion edges before a far background."""
+    static_match_window_px: int = 5
+    """Window of that appearance match (pixels, odd)."""
     max_inverse_depth_factor: float = 1.5
     """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
     min_area_fraction: float = 0.002

@@ -102,6 +102,69 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     return residual.reshape(h, w)
 
 
+def window_abs_difference(patches_i: np.ndarray, grey_j: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Mean absolute grey difference ``[P]`` between the windows ``patches_i`` ``[P, w^2]`` of frame i
+    (:func:`window_patches`) and the same windows of ``grey_j`` ``[H, W]`` float32 around ``targets`` ``[P, 2]``
+    (project pixel convention; bilinear, inf where a target leaves frame j)."""
+    h, w = grey_j.shape
+    dx, dy = _window_offsets(patches_i.shape[1])
+    xy = (targets - 0.5).astype(np.float32)  # OpenCV pixel convention for remap
+    sampled = cv2.remap(grey_j, xy[:, 0:1] + dx, xy[:, 1:2] + dy, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)  # [P, w^2]
+    difference = np.abs(patches_i - sampled).mean(1)
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= h - 1)
+    return np.where(inside, difference, np.inf)
+
+
+def _window_offsets(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column and row offsets ``[1, size]`` float32 of a square window of ``size`` pixels (odd side)."""
+    half = int(round(np.sqrt(size))) // 2
+    dy, dx = np.mgrid[-half:half + 1, -half:half + 1].reshape(2, 1, -1).astype(np.float32)
+    return dx, dy
+
+
+def window_patches(grey: np.ndarray, pixels: np.ndarray, window_px: int) -> np.ndarray:
+    """``[P, window_px^2]`` grey values of ``grey`` ``[H, W]`` in the square around each of ``pixels`` ``[P, 2]``
+    (integer column, row; border replicated)."""
+    h, w = grey.shape
+    dx, dy = _window_offsets(window_px * window_px)
+    rows = np.clip(pixels[:, 1:2] + dy.astype(np.int64), 0, h - 1)
+    cols = np.clip(pixels[:, 0:1] + dx.astype(np.int64), 0, w - 1)
+    return grey[rows, cols]
+
+
+def static_photometric_error(patches_i: np.ndarray, grey_j: np.ndarray, pixels: np.ndarray, w2c_i: np.ndarray,
+                             w2c_j: np.ndarray, K: np.ndarray, max_inverse_depth: float, step_px: float = 1.0,
+                             max_samples: int = 48) -> np.ndarray:
+    """The best appearance match ``[P]`` a static point could give each of ``pixels`` ``[P, 2]`` (integer column,
+    row; their windows ``patches_i`` of frame i, :func:`window_patches`) in frame j: the smallest
+    :func:`window_abs_difference` over the images of inverse depths 0 .. ``max_inverse_depth`` (in front of both
+    cameras), sampled about every ``step_px`` along the segment (at most ``max_samples``). Where the flow is dragged
+    at an occlusion edge or along a textureless stripe this is as small as the flow's own match; on a moving object
+    no static depth lands on its texture.
+
+    Args:
+        grey_j: ``[H, W]`` float32 grey frame j. w2c_i, w2c_j: ``[4, 4]`` OpenCV world-to-camera.
+    """
+    rel = w2c_j @ np.linalg.inv(w2c_i)  # [4, 4] camera i -> camera j
+    R, t = rel[:3, :3], rel[:3, 3]
+    uv = pixels + 0.5  # [P, 2] pixel centres
+    base = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T @ R.T  # [P, 3] point at infinity
+    rho_max = np.full(len(uv), float(max_inverse_depth))
+    if t[2] < 0:  # keep the far end in front of camera j
+        rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    length = np.linalg.norm(_project(base + rho_max[:, None] * t, K) - _project(base, K), axis=1)  # [P]
+    visible = base[:, 2] > MIN_Z
+    best = np.full(len(uv), np.inf)
+    if not visible.any():
+        return best
+    samples = int(np.clip(np.ceil(length[visible].max() / step_px) + 1, 2, max_samples))
+    for s in np.linspace(0.0, 1.0, samples):
+        target = _project(base + (s * rho_max)[:, None] * t, K)
+        best = np.minimum(best, window_abs_difference(patches_i, grey_j, target))
+    return np.where(visible, best, np.inf)
+
+
 def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     z = np.maximum(cam[:, 2:], MIN_Z)
     return (cam[:, :2] / z) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
@@ -320,6 +383,22 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
+    def explained_by_static(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray) -> np.ndarray:
+        """``residual`` [H, W] set to 0 where some static depth matches frame j's appearance about as well as the
+        flow ``f_ij`` does (checked where the residual could matter, above half the smallest threshold)."""
+        rows, cols = np.nonzero(residual > 0.5 * config.min_flow_residual_px)
+        if len(rows) == 0:
+            return residual
+        pixels = np.stack([cols, rows], 1)
+        patches_i = window_patches(greys[i].astype(np.float32), pixels, config.static_match_window_px)
+        grey_j = greys[j].astype(np.float32)
+        by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
+        by_static = static_photometric_error(patches_i, grey_j, pixels, w2c[i], w2c[j], K,
+                                             float(max_inverse_depth[i]))
+        out = residual.copy()
+        out[rows, cols] = np.where(by_static <= by_flow + config.static_match_margin, 0.0, residual[rows, cols])
+        return out
+
     def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
@@ -329,6 +408,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
                 r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
+                if config.static_match_margin > 0:
+                    r = explained_by_static(i, j, f_ij, r)
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
         known = np.isfinite(best)
         return np.where(known, best, 0.0), known
