@@ -53,6 +53,9 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
+    refit_translation: bool = False
+    """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
+    length kept) before testing the pixels against it: a far background leaves it weakly determined."""
     static_match_margin: float = 0.0
     """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
     frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of

@@ -102,6 +102,42 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     return residual.reshape(h, w)
 
 
+def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray,
+                                K: np.ndarray, stride: int = 2, iterations: int = 5) -> np.ndarray:
+    """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``): the calibrated rotation and
+    translation length of ``w2c_i``, ``w2c_j`` ``[4, 4]``, the translation direction refitted to the flow ``[H, W, 2]``
+    (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels) by the epipolar constraint
+    ``t . (R x_i  x  x_j) = 0``, iteratively reweighted (Cauchy) so that moving pixels drop out. A far background
+    leaves the translation direction of a sparse calibration weakly determined (tens of degrees off on the distant
+    layout, bench/RESULTS.md issue 10) while the dense flow of its few near surfaces fixes it. Kept as calibrated where
+    the translation is zero (rotation) or the flow does not determine it."""
+    rel = w2c_j @ np.linalg.inv(w2c_i)
+    R, t = rel[:3, :3], rel[:3, 3]
+    length = float(np.linalg.norm(t))
+    h, w = flow.shape[:2]
+    uv = pixel_centres(h, w)[::stride, ::stride].reshape(-1, 2)  # [M, 2]
+    ok = reliable[::stride, ::stride].reshape(-1)
+    if length <= 0 or ok.sum() < 50:
+        return rel
+    K_inv = np.linalg.inv(K)
+    x_i = np.concatenate([uv[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T @ R.T  # [M, 3] R x_i
+    x_j = np.concatenate([uv[ok] + flow[::stride, ::stride].reshape(-1, 2)[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T
+    rows = np.cross(x_i, x_j)  # [M, 3]: t . row = 0 for a static pixel (its size grows with its parallax)
+    direction = t / length
+    weights = np.ones(len(rows))
+    for _ in range(iterations):
+        _, values, vectors = np.linalg.svd(rows * np.sqrt(weights)[:, None], full_matrices=False)
+        candidate = vectors[-1] * np.sign(vectors[-1] @ direction or 1.0)
+        if values[1] <= 0 or values[2] > 0.9 * values[1]:  # no single direction: leave it as calibrated
+            return rel
+        residual = rows @ candidate
+        scale = 1.4826 * float(np.median(np.abs(residual))) + 1e-12
+        weights = 1.0 / (1.0 + (residual / (3.0 * scale)) ** 2)
+    out = rel.copy()
+    out[:3, 3] = length * candidate
+    return out
+
+
 def window_abs_difference(patches_i: np.ndarray, grey_j: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Mean absolute grey difference ``[P]`` between the windows ``patches_i`` ``[P, w^2]`` of frame i
     (:func:`window_patches`) and the same windows of ``grey_j`` ``[H, W]`` float32 around ``targets`` ``[P, 2]``
@@ -383,7 +419,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
-    def explained_by_static(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    def explained_by_static(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
+                            w2c_j: np.ndarray) -> np.ndarray:
         """``residual`` [H, W] set to 0 where some static depth matches frame j's appearance about as well as the
         flow ``f_ij`` does (checked where the residual could matter, above half the smallest threshold)."""
         rows, cols = np.nonzero(residual > 0.5 * config.min_flow_residual_px)
@@ -393,7 +430,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         patches_i = window_patches(greys[i].astype(np.float32), pixels, config.static_match_window_px)
         grey_j = greys[j].astype(np.float32)
         by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
-        by_static = static_photometric_error(patches_i, grey_j, pixels, w2c[i], w2c[j], K,
+        by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
                                              float(max_inverse_depth[i]))
         out = residual.copy()
         out[rows, cols] = np.where(by_static <= by_flow + config.static_match_margin, 0.0, residual[rows, cols])
@@ -407,9 +444,12 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
-                r = background_residual_px(f_ij, w2c[i], w2c[j], K, float(max_inverse_depth[i]))
+                w2c_i, w2c_j = w2c[i], w2c[j]
+                if config.refit_translation:
+                    w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
+                r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
                 if config.static_match_margin > 0:
-                    r = explained_by_static(i, j, f_ij, r)
+                    r = explained_by_static(i, j, f_ij, r, w2c_i, w2c_j)
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
         known = np.isfinite(best)
         return np.where(known, best, 0.0), known
