@@ -53,10 +53,11 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
-    refit_translation: bool = False
-    """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
-    length kept) before testing the pixels against it: a far background leaves it weakly determined."""
-    static_match_margin: float = 0.0
+    refit_relative_pose: bool = True
+    """Refit each compared pair's relative pose (a small rotation correction and the translation direction; the
+    calibrated translation length kept) to its dense flow before testing the pixels against it: a far background
+    leaves the sparse calibration's translation direction weakly determined (10-20 degrees off on the distant layout)."""
+    static_match_margin: float = 0.5
     """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
     frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of
     the flow's own match (0: off): the flow is dragged at occlusion edges before a far background."""
@@ -114,6 +115,10 @@ class MaskEstimatorConfig:
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
+            (_finite(self.static_match_margin) and self.static_match_margin >= 0, "static_match_margin",
+             "must be >= 0 (0: off)"),
+            (self.static_match_window_px >= 1 and self.static_match_window_px % 2 == 1, "static_match_window_px",
+             "must be an odd number >= 1"),
         ]
         for ok, name, requirement in checks:
             if not ok:

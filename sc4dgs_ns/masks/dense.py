@@ -102,39 +102,53 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     return residual.reshape(h, w)
 
 
-def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray,
-                                K: np.ndarray, stride: int = 2, iterations: int = 5) -> np.ndarray:
-    """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``): the calibrated rotation and
-    translation length of ``w2c_i``, ``w2c_j`` ``[4, 4]``, the translation direction refitted to the flow ``[H, W, 2]``
-    (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels) by the epipolar constraint
-    ``t . (R x_i  x  x_j) = 0``, iteratively reweighted (Cauchy) so that moving pixels drop out. A far background
-    leaves the translation direction of a sparse calibration weakly determined (tens of degrees off on the distant
-    layout, bench/RESULTS.md issue 10) while the dense flow of its few near surfaces fixes it. Kept as calibrated where
-    the translation is zero (rotation) or the flow does not determine it."""
+def refit_relative_pose(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray, K: np.ndarray,
+                        scale_px: float = 0.5, stride: int = 3) -> np.ndarray:
+    """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``) refitted to the flow
+    ``[H, W, 2]`` (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels): a small rotation correction
+    and the translation direction (its calibrated length kept) minimising the pixels' distances to their epipolar
+    lines under a Cauchy loss of scale ``scale_px`` (moving pixels drop out), started from the calibration of
+    ``w2c_i``, ``w2c_j`` ``[4, 4]`` and kept only where it lowers that loss. A far background leaves the translation
+    direction of a sparse calibration weakly determined (10-20 degrees off on the distant layout, bench/RESULTS.md
+    issue 10) while the dense flow of its few near surfaces fixes it; the far pixels fix the rotation. Unchanged where
+    the translation is zero (rotation)."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
     rel = w2c_j @ np.linalg.inv(w2c_i)
-    R, t = rel[:3, :3], rel[:3, 3]
-    length = float(np.linalg.norm(t))
+    R0, t0 = rel[:3, :3], rel[:3, 3]
+    length = float(np.linalg.norm(t0))
     h, w = flow.shape[:2]
     uv = pixel_centres(h, w)[::stride, ::stride].reshape(-1, 2)  # [M, 2]
     ok = reliable[::stride, ::stride].reshape(-1)
     if length <= 0 or ok.sum() < 50:
         return rel
     K_inv = np.linalg.inv(K)
-    x_i = np.concatenate([uv[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T @ R.T  # [M, 3] R x_i
-    x_j = np.concatenate([uv[ok] + flow[::stride, ::stride].reshape(-1, 2)[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T
-    rows = np.cross(x_i, x_j)  # [M, 3]: t . row = 0 for a static pixel (its size grows with its parallax)
-    direction = t / length
-    weights = np.ones(len(rows))
-    for _ in range(iterations):
-        _, values, vectors = np.linalg.svd(rows * np.sqrt(weights)[:, None], full_matrices=False)
-        candidate = vectors[-1] * np.sign(vectors[-1] @ direction or 1.0)
-        if values[1] <= 0 or values[2] > 0.9 * values[1]:  # no single direction: leave it as calibrated
-            return rel
-        residual = rows @ candidate
-        scale = 1.4826 * float(np.median(np.abs(residual))) + 1e-12
-        weights = 1.0 / (1.0 + (residual / (3.0 * scale)) ** 2)
-    out = rel.copy()
-    out[:3, 3] = length * candidate
+    rays_i = np.concatenate([uv[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T  # [M, 3] x_i
+    target = uv[ok] + flow[::stride, ::stride].reshape(-1, 2)[ok]
+    rays_j = np.concatenate([target, np.ones((len(target), 1))], 1) @ K_inv.T  # [M, 3] x_j (z = 1)
+    direction0 = t0 / length
+    basis = np.linalg.svd(direction0[None])[2][1:]  # [2, 3] orthogonal to the calibrated direction
+
+    def pose(params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        direction = direction0 + params[3:] @ basis
+        return Rotation.from_rotvec(params[:3]).as_matrix() @ R0, direction / np.linalg.norm(direction)
+
+    def residuals(params: np.ndarray) -> np.ndarray:
+        """Distance [M] (pixels) of x_j to its epipolar line t x R x_i."""
+        R, direction = pose(params)
+        line = np.cross(direction, rays_i @ R.T)  # [M, 3]
+        return np.einsum("mi,mi->m", rays_j, line) / np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-12) * K[0, 0]
+
+    def loss(params: np.ndarray) -> float:
+        return float(np.log1p((residuals(params) / scale_px) ** 2).sum())
+
+    fit = least_squares(residuals, np.zeros(5), loss="cauchy", f_scale=scale_px, max_nfev=50)
+    if loss(fit.x) >= loss(np.zeros(5)):
+        return rel
+    R, direction = pose(fit.x)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, length * direction
     return out
 
 
@@ -445,8 +459,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
                 w2c_i, w2c_j = w2c[i], w2c[j]
-                if config.refit_translation:
-                    w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
+                if config.refit_relative_pose:
+                    w2c_i, w2c_j = np.eye(4), refit_relative_pose(f_ij, reliable, w2c[i], w2c[j], K)
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
                 if config.static_match_margin > 0:
                     r = explained_by_static(i, j, f_ij, r, w2c_i, w2c_j)
