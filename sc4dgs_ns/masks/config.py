@@ -53,10 +53,10 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
-    refit_relative_pose: bool = True
-    """Refit each compared pair's relative pose (a small rotation correction and the translation direction; the
-    calibrated translation length kept) to its dense flow before testing the pixels against it: a far background
-    leaves the sparse calibration's translation direction weakly determined (10-20 degrees off on the distant layout)."""
+    refit_translation: bool = True
+    """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
+    length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
+    direction weakly determined (10-20 degrees off on the distant layout)."""
     static_match_margin: float = 0.5
     """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
     frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of

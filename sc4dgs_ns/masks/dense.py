@@ -102,54 +102,55 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     return residual.reshape(h, w)
 
 
-def refit_relative_pose(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray, K: np.ndarray,
-                        scale_px: float = 0.5, stride: int = 3) -> np.ndarray:
-    """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``) refitted to the flow
-    ``[H, W, 2]`` (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels): a small rotation correction
-    and the translation direction (its calibrated length kept) minimising the pixels' distances to their epipolar
-    lines under a Cauchy loss of scale ``scale_px`` (moving pixels drop out), started from the calibration of
-    ``w2c_i``, ``w2c_j`` ``[4, 4]`` and kept only where it lowers that loss. A far background leaves the translation
-    direction of a sparse calibration weakly determined (10-20 degrees off on the distant layout, bench/RESULTS.md
-    issue 10) while the dense flow of its few near surfaces fixes it; the far pixels fix the rotation. Unchanged where
-    the translation is zero (rotation)."""
+def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray,
+                                K: np.ndarray, scale_px: float = 0.5, stride: int = 3) -> np.ndarray:
+    """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``): the calibrated rotation and
+    translation length of ``w2c_i``, ``w2c_j`` ``[4, 4]``, the translation direction refitted to the flow
+    ``[H, W, 2]`` (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels) by the pixels' distances to
+    their epipolar lines under a Cauchy loss of scale ``scale_px`` (moving pixels drop out, far pixels fit any
+    direction), started from the calibrated direction and kept only where it lowers that loss. A far background leaves
+    the translation direction of a sparse calibration weakly determined (10-20 degrees off on the distant layout,
+    bench/RESULTS.md issue 10) while the dense flow of its few near surfaces fixes it. The rotation is kept (refitting
+    it too cost IoU on the furnished room). Unchanged where the translation is zero (rotation)."""
     from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
 
     rel = w2c_j @ np.linalg.inv(w2c_i)
-    R0, t0 = rel[:3, :3], rel[:3, 3]
-    length = float(np.linalg.norm(t0))
+    R, t = rel[:3, :3], rel[:3, 3]
+    length = float(np.linalg.norm(t))
     h, w = flow.shape[:2]
     uv = pixel_centres(h, w)[::stride, ::stride].reshape(-1, 2)  # [M, 2]
     ok = reliable[::stride, ::stride].reshape(-1)
     if length <= 0 or ok.sum() < 50:
         return rel
     K_inv = np.linalg.inv(K)
-    rays_i = np.concatenate([uv[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T  # [M, 3] x_i
+    rays_i = np.concatenate([uv[ok], np.ones((int(ok.sum()), 1))], 1) @ K_inv.T @ R.T  # [M, 3] R x_i
     target = uv[ok] + flow[::stride, ::stride].reshape(-1, 2)[ok]
     rays_j = np.concatenate([target, np.ones((len(target), 1))], 1) @ K_inv.T  # [M, 3] x_j (z = 1)
-    direction0 = t0 / length
-    basis = np.linalg.svd(direction0[None])[2][1:]  # [2, 3] orthogonal to the calibrated direction
+    calibrated = t / length
+    basis = np.linalg.svd(calibrated[None])[2][1:]  # [2, 3] orthogonal to the calibrated direction
 
-    def pose(params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        direction = direction0 + params[3:] @ basis
-        return Rotation.from_rotvec(params[:3]).as_matrix() @ R0, direction / np.linalg.norm(direction)
+    def direction(params: np.ndarray) -> np.ndarray:
+        d = calibrated + params @ basis
+        return d / np.linalg.norm(d)
 
     def residuals(params: np.ndarray) -> np.ndarray:
         """Distance [M] (pixels) of x_j to its epipolar line t x R x_i."""
-        R, direction = pose(params)
-        line = np.cross(direction, rays_i @ R.T)  # [M, 3]
+        line = np.cross(direction(params), rays_i)  # [M, 3]
         return np.einsum("mi,mi->m", rays_j, line) / np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-12) * K[0, 0]
 
     def loss(params: np.ndarray) -> float:
         return float(np.log1p((residuals(params) / scale_px) ** 2).sum())
 
-    fit = least_squares(residuals, np.zeros(5), loss="cauchy", f_scale=scale_px, max_nfev=50)
-    if loss(fit.x) >= loss(np.zeros(5)):
+    fit = least_squares(residuals, np.zeros(2), loss="cauchy", f_scale=scale_px, max_nfev=50)
+    if loss(fit.x) >= loss(np.zeros(2)):
         return rel
-    R, direction = pose(fit.x)
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, length * direction
+    out = rel.copy()
+    out[:3, 3] = length * direction(fit.x)
     return out
+
+
+REMAP_ROWS = 30000
+"""Rows of one cv2.remap call on a list of windows (OpenCV allows fewer than 2^15)."""
 
 
 def window_abs_difference(patches_i: np.ndarray, grey_j: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -159,8 +160,9 @@ def window_abs_difference(patches_i: np.ndarray, grey_j: np.ndarray, targets: np
     h, w = grey_j.shape
     dx, dy = _window_offsets(patches_i.shape[1])
     xy = (targets - 0.5).astype(np.float32)  # OpenCV pixel convention for remap
-    sampled = cv2.remap(grey_j, xy[:, 0:1] + dx, xy[:, 1:2] + dy, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE)  # [P, w^2]
+    sampled = np.concatenate([  # [P, w^2]; remap takes maps of fewer than 2^15 rows
+        cv2.remap(grey_j, xy[k:k + REMAP_ROWS, 0:1] + dx, xy[k:k + REMAP_ROWS, 1:2] + dy, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE) for k in range(0, max(len(xy), 1), REMAP_ROWS)])
     difference = np.abs(patches_i - sampled).mean(1)
     inside = (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= h - 1)
     return np.where(inside, difference, np.inf)
@@ -459,8 +461,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
                 w2c_i, w2c_j = w2c[i], w2c[j]
-                if config.refit_relative_pose:
-                    w2c_i, w2c_j = np.eye(4), refit_relative_pose(f_ij, reliable, w2c[i], w2c[j], K)
+                if config.refit_translation:
+                    w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
                 if config.static_match_margin > 0:
                     r = explained_by_static(i, j, f_ij, r, w2c_i, w2c_j)

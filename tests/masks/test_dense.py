@@ -1,7 +1,8 @@
 """Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
 camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes; regions
 that persist from frame to frame are kept, flickering ones are not, and confirmed ones are held through the frames
-where they vanish; GrabCut snaps a blurred outline to the edges."""
+where they vanish; GrabCut snaps a blurred outline to the edges; a pair's translation direction is refitted to its flow;
+a static depth explains a dragged flow's pixels by their appearance, not a moving patch's."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, fill_holes,
-                                   hold_masks, persistent_regions, refine_boundary, warp_by_flow)
+                                   hold_masks, persistent_regions, refine_boundary, refit_translation_direction,
+                                   static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -153,3 +155,55 @@ def test_hold_masks_carries_a_confirmed_region_for_a_while():
         assert out[i, 20:30, 10 + i: 20 + i].all() and out[i].sum() == 100
     assert not out[4 + hold:].any()
     assert not hold_masks(raw, np.zeros_like(raw), flow, gap, hold)[4:].any()
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def test_refit_translation_direction_recovers_it():
+    """A far background (the rows above 40) and a near floor (below), a patch moving on its own, and a calibration
+    whose translation direction is 15 degrees off: the refit brings it within 1 degree, keeps its length, and a
+    rotation-only pose (no translation) is returned as it is."""
+    depth = np.full((H, W), 1e4)
+    depth[40:] = 2.5 + 0.02 * np.arange(W)[None]  # near content on the bottom third
+    translation = np.array([0.3, 0.02, 0.05])
+    w2c_j = make_w2c(_rotation_y(0.03), translation)
+    flow = _exact_flow(depth, w2c_j)
+    flow[45:55, 10:20] += [0.0, 3.0]  # moving on its own
+    tilt = np.array([[np.cos(0.26), 0, np.sin(0.26)], [0, 1, 0], [-np.sin(0.26), 0, np.cos(0.26)]])
+    calibrated = make_w2c(_rotation_y(0.03), tilt @ translation)
+    assert _angle_deg(calibrated[:3, 3], translation) > 14
+    refit = refit_translation_direction(flow, np.ones((H, W), bool), np.eye(4), calibrated, K)
+    assert _angle_deg(refit[:3, 3], translation) < 1.0
+    assert np.isclose(np.linalg.norm(refit[:3, 3]), np.linalg.norm(translation))
+    rotation_only = make_w2c(_rotation_y(0.03), np.zeros(3))
+    assert np.array_equal(refit_translation_direction(flow, np.ones((H, W), bool), np.eye(4), rotation_only, K),
+                          rotation_only)
+
+
+def test_a_static_depth_explains_a_dragged_flow_but_not_a_moving_patch():
+    """Camera j 0.3 m to the side of a textured wall 3 m away (a 7 px shift). Where the flow is wrong (dragged 3 px
+    down, as at an occlusion edge) a static depth matches frame j far better than the flow does; on a patch that
+    really moved 4 px down the flow matches and no static depth comes close."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    grey_i = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 1.5) * 3 - 255
+    grey_j = np.roll(grey_i, 7, axis=1)  # the wall: content moves 7 px right (F 70 px x 0.3 m / 3 m)
+    grey_j[30:40, 40:50] = grey_i[26:36, 33:43]  # a patch moving 4 px down on top of that
+    w2c_j = make_w2c(np.eye(3), np.array([0.3, 0.0, 0.0]))
+    flow = np.zeros((H, W, 2))
+    flow[..., 0] = 7.0
+    flow[26:36, 33:43] = [7.0, 4.0]  # the moving patch, flow right
+    flow[10:20, 20:30] = [7.0, 3.0]  # dragged flow, wrong
+    dragged, moving = (np.stack(np.meshgrid(np.arange(c0, c0 + 6), np.arange(r0, r0 + 6)), -1).reshape(-1, 2)
+                       for r0, c0 in ((12, 22), (28, 35)))  # their inner pixels [P, 2] (column, row)
+    for pixels, static_fits in ((dragged, True), (moving, False)):
+        patches = window_patches(grey_i, pixels, 5)
+        by_flow = window_abs_difference(patches, grey_j, pixels + 0.5 + flow[pixels[:, 1], pixels[:, 0]])
+        by_static = static_photometric_error(patches, grey_j, pixels, np.eye(4), w2c_j, K, 1 / 1.5)
+        if static_fits:
+            assert np.median(by_static) < 1.0 and (by_static + 0.5 < by_flow).mean() > 0.95
+        else:
+            assert np.median(by_flow) < 1.0 and (by_static > by_flow + 5.0).mean() > 0.95
