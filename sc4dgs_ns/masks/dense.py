@@ -5,7 +5,9 @@ For a pixel ``x`` of frame i and a static 3D point at inverse depth ``rho`` (cam
 infinity) to the largest static inverse depth it traces a segment of the image. The background residual of the
 flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_residual_px`): zero for any static
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, ... gaps
-before and after it (the smaller residual of the two directions, the largest over the gaps). Regions above the
+before and after it (the smaller residual of the two directions, the largest over the gaps), with each pair's
+translation direction refitted to its flow (:func:`refit_translation_direction`) and no residual where a static
+depth explains the pixel's appearance as well as the flow does (:func:`static_photometric_error`). Regions above the
 threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a
 seed (optionally flagged tracks), carried along by the flow, voted over time and snapped to the colour edges
 (:func:`refine_boundary`) (:func:`densify_masks`).
