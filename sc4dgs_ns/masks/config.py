@@ -65,10 +65,13 @@ class MaskEstimatorConfig:
     """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
     length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
     direction weakly determined (10-20 degrees off on the distant layout)."""
-    static_match_margin: float = 0.5
+    static_match_margin: float = 0.0
     """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
     frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of
-    the flow's own match (0: off): the flow is dragged at occlusion edges before a far background."""
+    the flow's own match (0: off, the default). It removes the false regions of a flow dragged at occlusion edges
+    before a far background (distant layout, tuning seeds: IoU >= 0.7 in 7 of 8 with 0.5, 4 of 8 off), but also a
+    slow, smoothly textured object whose motion a static depth nearly explains (seed 11: 0.85 -> 0.0 on every
+    layout; bench/RESULTS.md)."""
     static_match_window_px: int = 5
     """Window of that appearance match (pixels, odd)."""
     max_inverse_depth_factor: float = 1.5
