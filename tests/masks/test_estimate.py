@@ -29,8 +29,8 @@ def _scene(tmp_path_factory, preset: str, layout: str):
 
 
 @pytest.mark.parametrize("preset, layout, measured", [
-    ("orbit", "room", 0.992), ("rotate", "room", 0.994), ("orbit", "box_room", 0.993), ("orbit", "facade", 0.983),
-    ("orbit", "distant", 0.970),
+    ("orbit", "room", 0.992), ("rotate", "room", 0.947), ("orbit", "box_room", 0.995), ("orbit", "facade", 0.987),
+    ("orbit", "distant", 0.969),
 ])
 def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):
     """IoU >= 0.7 (the acceptance) over all pixels; measured values in the parameters (seed 7 is one of the tuning
