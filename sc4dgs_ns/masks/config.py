@@ -45,7 +45,8 @@ class MaskEstimatorConfig:
     the parallax and what moves)."""
     flow_gap_levels: int = 3
     """Also compare each frame with the frames 2, 4, ... x flow_gap_frames away (this many gaps in all: slow
-    objects show over longer gaps) and keep the largest residual, each in units of its own threshold."""
+    objects show over longer gaps) and keep the largest residual, each in units of its own threshold and capped by
+    gap_growth_cap."""
     gap_growth_cap: float = 2.5
     """A pixel's residual at a doubled gap counts only up to this many times its residual at the gap before (in
     threshold units): a moving object's residual grows about linearly with the gap, while the flow's failures at
@@ -98,7 +99,8 @@ class MaskEstimatorConfig:
     last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
     object where the object moves too slowly for the flow to show it."""
     temporal_window: int = 1
-    """Temporal smoothing: majority vote with the masks of the neighbouring flow frames, warped by the flow."""
+    """Temporal smoothing: majority vote with the masks of the frames carry_gap_frames before and after, warped
+    by the flow."""
     boundary_band_fraction: float = 0.04
     """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
     around their outline (0: off): the flow blurs an object's outline by a few pixels."""

@@ -7,12 +7,12 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`) and no residual where a static depth explains the
-pixel's appearance as well as the flow does (:func:`static_photometric_error`). Regions above the threshold are
-kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a seed (optionally
-flagged tracks), carried along by the flow from frame to frame, voted over time, snapped to the colour edges
-(:func:`refine_boundary`) and held through the frames where they vanish, for longer where tracks flagged as moving
-still mark them (:func:`hold_masks`) (:func:`densify_masks`).
+refitted to its flow (:func:`refit_translation_direction`) and, optionally, no residual where a static depth
+explains the pixel's appearance as well as the flow does (:func:`static_photometric_error`). Regions above the
+threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a seed
+(optionally flagged tracks), carried along by the flow from frame to frame, voted over time, snapped to the colour
+edges (:func:`refine_boundary`) and held through the frames where they vanish, for longer where tracks flagged as
+moving still mark them (:func:`hold_masks`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -161,12 +161,14 @@ def window_abs_difference(patches_i: np.ndarray, grey_j: np.ndarray, targets: np
     """Mean absolute grey difference ``[P]`` between the windows ``patches_i`` ``[P, w^2]`` of frame i
     (:func:`window_patches`) and the same windows of ``grey_j`` ``[H, W]`` float32 around ``targets`` ``[P, 2]``
     (project pixel convention; bilinear, inf where a target leaves frame j)."""
+    if len(targets) == 0:
+        return np.zeros(0)
     h, w = grey_j.shape
     dx, dy = _window_offsets(patches_i.shape[1])
     xy = (targets - 0.5).astype(np.float32)  # OpenCV pixel convention for remap
     sampled = np.concatenate([  # [P, w^2]; remap takes maps of fewer than 2^15 rows
         cv2.remap(grey_j, xy[k:k + REMAP_ROWS, 0:1] + dx, xy[k:k + REMAP_ROWS, 1:2] + dy, cv2.INTER_LINEAR,
-                  borderMode=cv2.BORDER_REPLICATE) for k in range(0, max(len(xy), 1), REMAP_ROWS)])
+                  borderMode=cv2.BORDER_REPLICATE) for k in range(0, len(xy), REMAP_ROWS)])
     difference = np.abs(patches_i - sampled).mean(1)
     inside = (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= h - 1)
     return np.where(inside, difference, np.inf)
@@ -230,7 +232,8 @@ def combine_gaps(levels: np.ndarray, growth_cap: float) -> np.ndarray:
     """One residual ``[H, W]`` from the residuals ``levels`` ``[L, H, W]`` (threshold units, 0 where unreliable) at
     the gaps g, 2g, 4g, ...: the largest, each gap counting only up to ``growth_cap`` x the (capped) value of the gap
     before it. A moving pixel's residual grows about linearly with the gap; where the flow fails at a long gap
-    alone (a large disocclusion beside a near object) it jumps, and is not believed."""
+    alone (a large disocclusion beside a near object) it jumps, and is not believed. So a pixel the shortest gap
+    cannot judge (0: unreliable there) gets 0 at every gap: what only a long gap sees is mostly disocclusion."""
     capped = levels[0]
     out = capped
     for level in levels[1:]:
@@ -344,9 +347,10 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
                backing: np.ndarray | None = None) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
-    by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (no
-    region of ``raw`` there), for at most ``hold_frames`` frames: an object that slows down (or turns) stops
-    showing against the background for a while but is still there. A carried region that holds a pixel of
+    by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
+    covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
+    (or turns) stops showing against the background for a while but is still there. A carried region that holds a
+    pixel of
     ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
     count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
@@ -466,7 +470,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     """
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
-    gap = max(1, min(config.flow_gap_frames, n - 1))
+    if n < 2:
+        return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
+    gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
     flows: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:

@@ -202,6 +202,8 @@ def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_support
     jumps = np.array([0.1, 9.0, 9.0]).reshape(3, 1, 1)
     assert combine_gaps(jumps, 2.0)[0, 0] == pytest.approx(0.4)
     assert combine_gaps(np.array([3.0, 0.0, 0.0]).reshape(3, 1, 1), 2.5)[0, 0] == pytest.approx(3.0)
+    unjudged = np.array([0.0, 4.0, 8.0]).reshape(3, 1, 1)  # unreliable at the shortest gap: mostly disocclusion
+    assert combine_gaps(unjudged, 2.5)[0, 0] == 0.0
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:

@@ -27,6 +27,9 @@ def test_defaults_validate():
     ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
     ("static_match_margin", -1.0, "--config.masks-estimator.static-match-margin"),
     ("static_match_window_px", 4, "--config.masks-estimator.static-match-window-px"),
+    ("carry_gap_frames", 0, "--config.masks-estimator.carry-gap-frames"),
+    ("gap_growth_cap", 0.5, "--config.masks-estimator.gap-growth-cap"),
+    ("gap_growth_cap", float("nan"), "--config.masks-estimator.gap-growth-cap"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
