@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The phone-video path on a GPU (H100/H200; carry .whl and .gpu): `ns-train sc4dgs --data clip.mp4` on a video with
+# nothing beside it (.gpu/clip/clip.mp4: the 80 DAVIS bmx-trees frames written as an mp4 here, see bench/README.md),
+# so the frames are decoded, the motion masks estimated, the cameras calibrated and the model trained in one
+# command; then ns-eval, the estimated masks' IoU against DAVIS's given masks, and the CUDA tests within
+# TESTS_LIMIT_S but the DAVIS end-to-end one (this run covers its path, with estimated masks instead of the given
+# ones). Logs under $OUT as it goes.
+export PYTHONUNBUFFERED=1
+LOG=$OUT/main.log
+source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
+python3 -c "import cv2, torch, gsplat; print('cv2', cv2.__version__, 'torch', torch.__version__, 'gsplat', gsplat.__version__)" | tee -a "$LOG"
+W=/tmp/job7
+rm -rf $W; mkdir -p $W/clip
+cp .gpu/clip/clip.mp4 $W/clip/
+t0=$(date +%s)
+timeout ${TRAIN_LIMIT_S:-330} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
+  --timestamp run --vis tensorboard --max-num-iterations ${ITERS:-3000} --steps-per-eval-all-images 1000000 \
+  --viewer.quit-on-train-completion True > "$OUT/train.log" 2>&1
+echo "ns-train rc $? after $(( $(date +%s) - t0 )) s; $(ls $W/runs/clip/sc4dgs/run/nerfstudio_models 2>&1)" | tee -a "$LOG"
+grep -iE "mask|calibrat|focal|frames" "$OUT/train.log" | grep -v Warning | head -20 >> "$LOG"
+cfg=$W/runs/clip/sc4dgs/run/config.yml
+timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2>&1
+echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
+python3 - <<'PY' 2>&1 | tee -a "$LOG"
+import glob, json, cv2, numpy as np
+est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
+a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est]); b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
+print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), IoU vs given {(a & b).sum() / max((a | b).sum(), 1):.3f}")
+c = json.load(open(glob.glob("/tmp/job7/clip/sc4dgs/calibration.json")[0]))
+print("calibration:", {k: c[k] for k in c if k in ("motion", "focal_px", "mean_reprojection_error_px", "num_frames", "timings_s")})
+PY
+mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $W/eval.json $OUT/clip/ 2>/dev/null
+timeout ${TESTS_LIMIT_S:-150} bash bench/gpu_tests.sh -k "not real_clip" > "$OUT/cuda_tests.log" 2>&1
+echo "cuda tests rc $?" | tee -a "$LOG"
+tail -12 "$OUT/cuda_tests.log" >> "$LOG"
+echo done | tee -a "$LOG"
