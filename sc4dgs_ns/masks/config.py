@@ -66,13 +66,15 @@ class MaskEstimatorConfig:
     """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
     length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
     direction weakly determined (10-20 degrees off on the distant layout)."""
-    static_match_margin: float = 0.0
-    """A pixel is not moving (in one compared frame) where a static point at some allowed depth matches the other
-    frame's appearance (mean absolute grey difference over static_match_window_px) within this many grey levels of
-    the flow's own match (0: off, the default). It removes the false regions of a flow dragged at occlusion edges
-    before a far background (distant layout, tuning seeds: IoU >= 0.7 in 7 of 8 with 0.5, 4 of 8 off), but also a
-    slow, smoothly textured object whose motion a static depth nearly explains (seed 11: 0.85 -> 0.0 on every
-    layout; bench/RESULTS.md)."""
+    static_region_fraction: float = 0.25
+    """A candidate region is dropped where, in more than this fraction of its tested pixels and compared frames,
+    a static point at some allowed depth matches the other frame's appearance (mean absolute grey difference over
+    static_match_window_px) better than static_match_ratio x the flow's own match: the flow there is wrong (dragged
+    at an occlusion edge, lost on a thin near pillar before a far background), nothing moves. Decided per region:
+    on a slow, smoothly textured object a static depth matches some pixels as well as the flow does (0: off)."""
+    static_match_ratio: float = 0.5
+    """A static depth explains a pixel better than its flow where its appearance difference is below this
+    fraction of the flow's."""
     static_match_window_px: int = 5
     """Window of that appearance match (pixels, odd)."""
     max_inverse_depth_factor: float = 1.5
@@ -95,9 +97,9 @@ class MaskEstimatorConfig:
     are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
     the background for a while."""
     hold_track_backing: bool = True
-    """A carried region that holds a sighting of a track flagged as moving is held as long as such sightings
-    last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
-    object where the object moves too slowly for the flow to show it."""
+    """A carried region that holds a sighting of a track flagged as moving, and where nothing is found on that
+    frame, is held as long as such sightings last (the hold_frames count restarts there): a track's flag comes
+    from all its frames, so it still marks the object where the object moves too slowly for the flow to show it."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the frames carry_gap_frames before and after, warped
     by the flow."""
@@ -134,8 +136,10 @@ class MaskEstimatorConfig:
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
-            (_finite(self.static_match_margin) and self.static_match_margin >= 0, "static_match_margin",
-             "must be >= 0 (0: off)"),
+            (_finite(self.static_region_fraction) and 0 <= self.static_region_fraction < 1,
+             "static_region_fraction", "must be in [0, 1) (0: off)"),
+            (_finite(self.static_match_ratio) and 0 < self.static_match_ratio <= 1, "static_match_ratio",
+             "must be in (0, 1]"),
             (self.static_match_window_px >= 1 and self.static_match_window_px % 2 == 1, "static_match_window_px",
              "must be an odd number >= 1"),
         ]

@@ -7,12 +7,13 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`) and, optionally, no residual where a static depth
-explains the pixel's appearance as well as the flow does (:func:`static_photometric_error`). Regions above the
-threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a seed
-(optionally flagged tracks), carried along by the flow from frame to frame, voted over time, snapped to the colour
-edges (:func:`refine_boundary`) and held through the frames where they vanish, for longer where tracks flagged as
-moving still mark them (:func:`hold_masks`) (:func:`densify_masks`).
+refitted to its flow (:func:`refit_translation_direction`); a region where, in many pixels, a static depth explains
+the appearance clearly better than the flow does (:func:`static_photometric_error`) is a flow error and is dropped
+(:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
+(:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
+frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`) and held through the frames
+where they vanish, for longer where tracks flagged as moving still mark them (:func:`hold_masks`)
+(:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -242,6 +243,21 @@ def combine_gaps(levels: np.ndarray, growth_cap: float) -> np.ndarray:
     return out
 
 
+def drop_static_explained(scaled: np.ndarray, tested: np.ndarray, better: np.ndarray, weak_fraction: float,
+                          max_fraction: float) -> np.ndarray:
+    """``scaled`` ``[H, W]`` (residual in threshold units) set to 0 over each connected region above
+    ``weak_fraction`` where more than ``max_fraction`` of the tests ``tested`` ``[H, W]`` (count per pixel) found a
+    static depth explaining the appearance better than the flow (``better`` ``[H, W]``, count per pixel)."""
+    count, labels = cv2.connectedComponents((scaled > weak_fraction).astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return scaled
+    tests = np.bincount(labels.ravel(), weights=tested.ravel(), minlength=count)
+    explained = np.bincount(labels.ravel(), weights=better.ravel(), minlength=count)
+    drop = explained > max_fraction * np.maximum(tests, 1)
+    drop[0] = False
+    return np.where(drop[labels], 0.0, scaled).astype(scaled.dtype)
+
+
 def fill_holes(mask: np.ndarray) -> np.ndarray:
     """``[H, W]`` bool with every region not connected to the border through unmasked pixels filled."""
     h, w = mask.shape
@@ -258,9 +274,9 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
     """Background residuals ``residual`` ``[H, W]`` (pixels; ``known`` ``[H, W]`` bool where the flow is reliable)
     -> the regions that are moving. Pixels above ``threshold_px``, opened (3x3), are split into connected
     components, each kept if it holds one of ``seeds_xy`` ``[S, 2]`` (flagged tracks on this frame, pixel
-    convention) or a pixel of ``seed_mask`` ``[H, W]`` bool (a neighbouring frame's mask carried here) or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown
-    by hysteresis into the connected pixels above ``weak_fraction`` x the threshold at most ``grow_px`` away;
-    holes filled."""
+    convention; within 2 px) or a pixel of ``seed_mask`` ``[H, W]`` bool (a neighbouring frame's mask carried here)
+    or if it is at least ``min_area_px`` large with a median residual of 3x the threshold; then grown by hysteresis
+    into the connected pixels above ``weak_fraction`` x the threshold at most ``grow_px`` away; holes filled."""
     kernel = np.ones((3, 3), np.uint8)
     moving = known & (residual > threshold_px)
     opened = cv2.morphologyEx(moving.astype(np.uint8), cv2.MORPH_OPEN, kernel)
@@ -268,31 +284,21 @@ def clean_mask(residual: np.ndarray, known: np.ndarray, threshold_px: float, wea
     count, labels = cv2.connectedComponents(closed, connectivity=8)
     if count <= 1:
         return np.zeros_like(moving, dtype=bool)
-    keep = np.zeros(count, bool)
-    if len(seeds_xy):
-        h, w = moving.shape
-        cols = np.clip(np.floor(seeds_xy[:, 0]).astype(int), 0, w - 1)
-        rows = np.clip(np.floor(seeds_xy[:, 1]).astype(int), 0, h - 1)
-        seeded = np.zeros_like(closed)
-        seeded[rows, cols] = 1
-        seeded = cv2.dilate(seeded, np.ones((5, 5), np.uint8)).astype(bool)
-        keep[np.unique(labels[seeded & (labels > 0)])] = True
+    h, w = moving.shape
+    seeded = cv2.dilate(_marks(seeds_xy, h, w).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     if seed_mask is not None:
-        keep[np.unique(labels[seed_mask & (labels > 0)])] = True
+        seeded |= seed_mask
+    keep = np.zeros(count, bool)
+    keep[np.unique(labels[seeded])] = True
     areas = np.bincount(labels.ravel(), minlength=count)
     for label in np.flatnonzero((areas >= max(min_area_px, 1)) & ~keep):
         if label > 0 and np.median(residual[labels == label]) >= 3 * threshold_px:
             keep[label] = True
     keep[0] = False
     strong = keep[labels]
-    reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
-    near = cv2.dilate(strong.astype(np.uint8), reach).astype(bool)
+    near = cv2.dilate(strong.astype(np.uint8), _disk(grow_px)).astype(bool)
     weak = (known & near & (residual > weak_fraction * threshold_px)) | strong
-    count, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
-    grown = np.zeros(count, bool)
-    grown[np.unique(labels[strong])] = True
-    grown[0] = False
-    return fill_holes(grown[labels])
+    return fill_holes(_regions_holding(weak, strong))
 
 
 def candidate_regions(scaled: np.ndarray, known: np.ndarray, min_area_px: float, min_median: float) -> np.ndarray:
@@ -350,18 +356,11 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
     (or turns) stops showing against the background for a while but is still there. A carried region that holds a
-    pixel of
-    ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
-    count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    pixel of ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found
+    there: its count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
-    confirmed = np.zeros_like(raw)
-    for i in range(n):
-        count, labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
-        keep = np.zeros(count, bool)
-        keep[np.unique(labels[persistent[i] & raw[i]])] = True
-        keep[0] = False
-        confirmed[i] = keep[labels]
+    confirmed = np.stack([_regions_holding(raw[i], persistent[i]) for i in range(n)])
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
         held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
@@ -374,18 +373,16 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
                 carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
-                if backing is not None:
-                    carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
+                if backing is not None:  # backed where the object is not found at all (else it would trail)
+                    backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
+                    carried_age = np.where(backed, 0.0, carried_age)
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
                 found = np.bincount(labels[raw[i] & carried], minlength=count) >= 0.5 * areas
                 found[0] = True  # regions found again on frame i: raw covers half of them (no trail behind)
-                raw_count, raw_labels = cv2.connectedComponents(raw[i].astype(np.uint8), connectivity=8)
-                again = np.zeros(raw_count, bool)  # ... their regions on frame i, confirmed from now on
-                again[np.unique(raw_labels[raw[i] & carried & found[labels]])] = True
-                again[0] = False
-                held[i] |= again[raw_labels]
+                again = _regions_holding(raw[i], carried & found[labels])  # their regions on frame i, confirmed
+                held[i] |= again
                 shrunk = np.zeros(count, bool)  # found again, but smaller than carried: the union, found too
                 inside = np.bincount(labels[held[i]], minlength=count)
                 shrunk[found & (inside < 0.7 * areas)] = True
@@ -394,7 +391,7 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 added = carried | shrunk[labels]
                 shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
                 held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
-                age[i] = np.where(again[raw_labels], 0.0, np.where(carried, carried_age, age[i]))
+                age[i] = np.where(again, 0.0, np.where(carried, carried_age, age[i]))
             else:
                 shown[i] = held[i]
         out |= shown
@@ -482,28 +479,30 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
-    def explained_by_static(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
-                            w2c_j: np.ndarray) -> np.ndarray:
-        """``residual`` [H, W] set to 0 where some static depth matches frame j's appearance about as well as the
-        flow ``f_ij`` does (checked where the residual could matter, above half the smallest threshold)."""
-        rows, cols = np.nonzero(residual > 0.5 * config.min_flow_residual_px)
-        if len(rows) == 0:
-            return residual
-        pixels = np.stack([cols, rows], 1)
-        patches_i = window_patches(greys[i].astype(np.float32), pixels, config.static_match_window_px)
-        grey_j = greys[j].astype(np.float32)
-        by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
-        by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
-                                             float(max_inverse_depth[i]))
-        out = residual.copy()
-        out[rows, cols] = np.where(by_static <= by_flow + config.static_match_margin, 0.0, residual[rows, cols])
-        return out
+    def static_better(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
+                      w2c_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where ``residual`` [H, W] is above half the smallest threshold (tested [H, W] bool), whether some static
+        depth matches frame j's appearance better than ``static_match_ratio`` x the flow ``f_ij`` does [H, W]."""
+        tested = residual > 0.5 * config.min_flow_residual_px
+        better = np.zeros_like(tested)
+        rows, cols = np.nonzero(tested)
+        if len(rows):
+            pixels = np.stack([cols, rows], 1)
+            patches_i = window_patches(greys[i].astype(np.float32), pixels, config.static_match_window_px)
+            grey_j = greys[j].astype(np.float32)
+            by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
+            by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
+                                                 float(max_inverse_depth[i]))
+            better[rows, cols] = by_static < config.static_match_ratio * by_flow
+        return tested, better
 
-    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
-        is dragged along; 0 where none) and where one was reliable [H, W]."""
+        is dragged along; 0 where none), where one was reliable [H, W], and (with ``static_region_fraction``) in how
+        many of the two a pixel was tested and explained better by a static depth (:func:`static_better`) [H, W]."""
         best = np.full((h, w), np.inf)
+        tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
@@ -511,11 +510,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 if config.refit_translation:
                     w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
-                if config.static_match_margin > 0:
-                    r = explained_by_static(i, j, f_ij, r, w2c_i, w2c_j)
+                if config.static_region_fraction > 0:
+                    t_ij, b_ij = static_better(i, j, f_ij, np.where(reliable, r, 0.0), w2c_i, w2c_j)
+                    tested += t_ij
+                    better += b_ij
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
         known = np.isfinite(best)
-        return np.where(known, best, 0.0), known
+        return np.where(known, best, 0.0), known, tested, better
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
     scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
@@ -524,14 +525,20 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
         levels = []
+        tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
         for step in steps:
-            residual, reliable = residual_at(i, step)
+            residual, reliable, tested_step, better_step = residual_at(i, step)
+            tested += tested_step
+            better += better_step
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
             levels.append(np.where(reliable, residual / threshold, 0.0))
             known[i] |= reliable
             thresholds.append(threshold)
         scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
+        if config.static_region_fraction > 0:
+            scaled[i] = drop_static_explained(scaled[i], tested, better, config.weak_fraction,
+                                              config.static_region_fraction)
         if progress is not None:
             progress()
     erode = np.ones((5, 5), np.uint8)
@@ -566,8 +573,6 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
         masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing)
     if config.dilation_px > 0:
-        size = 2 * config.dilation_px + 1
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-        masks = np.stack([cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks])
+        masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
                    "occluded_fraction_mean": float(1 - known.mean())}

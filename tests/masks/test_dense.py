@@ -11,9 +11,10 @@ import pytest
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps, fill_holes,
-                                   hold_masks, persistent_regions, refine_boundary, refit_translation_direction,
-                                   static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
+from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps,
+                                   drop_static_explained, fill_holes, hold_masks, persistent_regions,
+                                   refine_boundary, refit_translation_direction, static_photometric_error,
+                                   window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -192,6 +193,24 @@ def test_hold_masks_leaves_no_trail_behind_a_region_found_again():
     assert (out == raw).all()
 
 
+def test_hold_masks_backing_does_not_keep_a_trail_where_the_object_is_found():
+    """A blob confirmed whole on frame 0, then found only by its leading 4 columns as it moves 2 px per frame
+    (the flow, the background's, is zero), with a flagged track on it throughout: the track keeps the found object,
+    not the carried old positions behind it, so the mask stays near the blob's size instead of growing a trail."""
+    n, gap, hold = 12, 1, 3
+    raw = np.zeros((n, H, W), bool)
+    backing = np.zeros_like(raw)
+    raw[0, 20:30, 10:20] = True
+    for i in range(1, n):
+        raw[i, 20:30, 16 + 2 * i: 20 + 2 * i] = True
+    for i in range(n):
+        backing[i, 25, 15 + 2 * i] = True
+    out = hold_masks(raw, raw.copy(), lambda i, j: np.zeros((H, W, 2), np.float32), gap, hold, backing=backing)
+    assert max(m.sum() for m in out) <= 10 * (10 + 2 * (hold + 1))  # the first blob, carried for hold frames
+    assert out[-1].sum() <= 10 * (4 + 2 * (hold + 1))
+    assert all((out[i] >= raw[i]).all() for i in range(n))
+
+
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():
     """A slow object's residual doubling with the gap counts in full; a flow failure at the longest gap alone does
     not count; the cap compounds over the gaps."""
@@ -256,3 +275,20 @@ def test_a_static_depth_explains_a_dragged_flow_but_not_a_moving_patch():
             assert np.median(by_static) < 1.0 and (by_static + 0.5 < by_flow).mean() > 0.95
         else:
             assert np.median(by_flow) < 1.0 and (by_static > by_flow + 5.0).mean() > 0.95
+
+
+def test_drop_static_explained_drops_a_region_a_static_depth_explains_and_keeps_the_other():
+    """Two regions above the weak level: in the left one a static depth explains 40 % of the tests better than
+    the flow (a wrong flow), in the right one 10 % (a moving object the flow follows, a few pixels ambiguous)."""
+    scaled = np.zeros((H, W), np.float32)
+    scaled[10:30, 5:25] = 2.0
+    scaled[10:30, 45:65] = 2.0
+    tested = np.zeros((H, W), np.int32)
+    tested[10:30, 5:25] = tested[10:30, 45:65] = 3
+    better = np.zeros((H, W), np.int32)
+    better[10:18, 5:25] = 3  # 8 of 20 rows: 40 %
+    better[10:12, 45:65] = 3  # 2 of 20 rows: 10 %
+    out = drop_static_explained(scaled, tested, better, weak_fraction=0.5, max_fraction=0.25)
+    assert out[10:30, 5:25].max() == 0.0
+    assert np.array_equal(out[10:30, 45:65], scaled[10:30, 45:65])
+    assert np.array_equal(drop_static_explained(scaled, tested, better, 0.5, 0.45), scaled)
