@@ -98,6 +98,11 @@ class MaskEstimatorConfig:
     """A carried region that holds a sighting of a track flagged as moving is held as long as such sightings
     last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
     object where the object moves too slowly for the flow to show it."""
+    hold_weak_fraction: float = 0.3
+    """A carried region is looked for again at this fraction of the threshold, within grow_fraction of where the
+    flow carries it; where found it is held as if found (the hold_frames count restarts), in its new outline (0:
+    off): an object that moves too slowly for the threshold still stands out of the static background (s12-orbit
+    room: median 0.4-0.8 on the object over its last 13 frames, 0.03-0.07 on the background)."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the frames carry_gap_frames before and after, warped
     by the flow."""
@@ -130,6 +135,8 @@ class MaskEstimatorConfig:
             (_finite(self.persistence_fraction) and 0 <= self.persistence_fraction <= 1, "persistence_fraction",
              "must be in [0, 1]"),
             (self.hold_frames >= 0, "hold_frames", "must be >= 0"),
+            (_finite(self.hold_weak_fraction) and 0 <= self.hold_weak_fraction <= 1, "hold_weak_fraction",
+             "must be in [0, 1] (0: off)"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),

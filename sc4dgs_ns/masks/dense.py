@@ -345,14 +345,20 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 
 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
-               backing: np.ndarray | None = None) -> np.ndarray:
+               backing: np.ndarray | None = None, residual: np.ndarray | None = None, weak_fraction: float = 0.0,
+               reach_px: int = 1) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
     (or turns) stops showing against the background for a while but is still there. A carried region that holds a
     pixel of
     ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
-    count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    count of frames restarts. With ``residual`` ``[N, H, W]`` (background residual in units of its threshold) and
+    ``weak_fraction`` > 0, a carried region is also looked for at that lower level within ``reach_px`` of where the
+    flow carries it (:func:`refind_regions`): where found there it is held as if found, in its new outline (an
+    object that moves too slowly for the threshold still stands out of the static background, and the flow, dragged
+    at the outline by the background, would shift a region carried over many frames off the object).
+    ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.zeros_like(raw)
@@ -374,6 +380,9 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
                 carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
+                if residual is not None and weak_fraction > 0:
+                    carried, refound = refind_regions(carried, residual[i] > weak_fraction, reach_px)
+                    carried_age = np.where(refound, 0.0, carried_age)
                 if backing is not None:
                     carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
@@ -399,6 +408,26 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shown[i] = held[i]
         out |= shown
     return out
+
+
+def refind_regions(carried: np.ndarray, weak: np.ndarray, reach_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each connected region of ``carried`` ``[H, W]`` bool replaced by the connected regions of ``weak`` ``[H, W]``
+    bool within ``reach_px`` of it that overlap it, holes filled, where those cover at least half its area (else
+    kept as it is). Returns (the regions, the part found again ``[H, W]`` bool)."""
+    out, refound = carried.copy(), np.zeros_like(carried)
+    count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
+    for label in range(1, count):
+        region = labels == label
+        near = weak & cv2.dilate(region.astype(np.uint8), _disk(reach_px)).astype(bool)
+        near_count, near_labels = cv2.connectedComponents(near.astype(np.uint8), connectivity=8)
+        overlapping = np.zeros(near_count, bool)
+        overlapping[np.unique(near_labels[region & near])] = True
+        overlapping[0] = False
+        found = fill_holes(overlapping[near_labels])
+        if found.sum() >= 0.5 * region.sum():
+            out = (out & ~region) | found
+            refound |= found
+    return out, refound
 
 
 def _regions_holding(mask: np.ndarray, marks: np.ndarray) -> np.ndarray:
@@ -564,7 +593,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if config.hold_frames > 0:
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
-        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing)
+        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
+                           scaled, config.hold_weak_fraction, grow_px)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
