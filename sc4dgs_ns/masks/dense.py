@@ -380,9 +380,6 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
                 carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
-                if residual is not None and weak_fraction > 0:
-                    carried, refound = refind_regions(carried, residual[i] > weak_fraction, reach_px)
-                    carried_age = np.where(refound, 0.0, carried_age)
                 if backing is not None:
                     carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
@@ -400,6 +397,9 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shrunk[found & (inside < 0.7 * areas)] = True
                 shrunk[0] = False
                 carried = ~found[labels]
+                if residual is not None and weak_fraction > 0:
+                    carried, refound = refind_regions(carried, residual[i] > weak_fraction, reach_px)
+                    carried_age = np.where(refound, 0.0, carried_age)
                 added = carried | shrunk[labels]
                 shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
                 held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
