@@ -1,8 +1,9 @@
 """Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
 camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes; regions
 that persist from frame to frame are kept, flickering ones are not, and confirmed ones are held through the frames
-where they vanish; GrabCut snaps a blurred outline to the edges; a pair's translation direction is refitted to its flow;
-a static depth explains a dragged flow's pixels by their appearance, not a moving patch's."""
+where they vanish, following them where the weak level still finds them; GrabCut snaps a blurred outline to the
+edges; a pair's translation direction is refitted to its flow; a static depth explains a dragged flow's pixels by
+their appearance, not a moving patch's."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps, fill_holes,
-                                   hold_masks, persistent_regions, refine_boundary, refit_translation_direction,
-                                   static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
+                                   hold_masks, persistent_regions, refind_regions, refine_boundary,
+                                   refit_translation_direction, static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -190,6 +191,51 @@ def test_hold_masks_leaves_no_trail_behind_a_region_found_again():
     out = hold_masks(raw, raw.copy(), lambda i, j: np.zeros((H, W, 2), np.float32), gap, hold,
                      backing=raw.copy())
     assert (out == raw).all()
+
+
+def test_hold_masks_follows_a_slow_region_found_again_at_the_weak_level():
+    """A blob found on frames 0-3, then moving on (1 px per frame) with a residual of half the threshold, while the
+    flow (the background's, zero) would leave the held region where it was: with a weak level of 0.3 the region is
+    held in the blob's outline through every frame, past hold_frames; a far speck at that level is not taken; with a
+    weak level above the blob's residual (or none), the region stays put and is dropped after hold_frames."""
+    n, gap, hold = 16, 1, 3
+    blob = np.zeros((n, H, W), bool)
+    for i in range(n):
+        blob[i, 20:30, 10 + i: 20 + i] = True
+    raw = blob.copy()
+    raw[4:] = False
+    residual = np.where(blob, 0.5, 0.02).astype(np.float32)
+    residual[:, 50:53, 60:63] = 0.5
+
+    def flow(i: int, j: int) -> np.ndarray:
+        return np.zeros((H, W, 2), np.float32)
+
+    held = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=0.3, reach_px=3)
+    assert (held == blob).all()
+    for weak in (0.0, 0.6):
+        stuck = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=weak, reach_px=3)
+        assert all((stuck[i] == blob[3]).all() for i in range(4, 4 + hold))
+        assert not stuck[4 + hold:].any()
+
+
+def test_refind_regions_takes_the_weak_region_only_where_it_covers_half():
+    """A carried square is replaced by the overlapping weak region beside it (holes filled) that covers most of it;
+    a carried square with only a small weak patch on it is kept as carried; a weak region touching no carried one
+    is not taken."""
+    carried = np.zeros((H, W), bool)
+    carried[10:20, 10:20] = True
+    carried[10:20, 50:60] = True
+    weak = np.zeros((H, W), bool)
+    weak[12:22, 12:22] = True
+    weak[16, 16] = False  # a hole
+    weak[10:12, 50:55] = True
+    weak[40:50, 30:40] = True
+    out, refound = refind_regions(carried, weak, reach_px=3)
+    expected = np.zeros((H, W), bool)
+    expected[12:22, 12:22] = True
+    assert (refound == expected).all()
+    expected[10:20, 50:60] = True
+    assert (out == expected).all()
 
 
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():

@@ -25,6 +25,8 @@ def test_defaults_validate():
     ("persistence_fraction", 1.5, "--config.masks-estimator.persistence-fraction"),
     ("persistence_min_median", 0.5, "--config.masks-estimator.persistence-min-median"),
     ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
+    ("hold_weak_fraction", 1.5, "--config.masks-estimator.hold-weak-fraction"),
+    ("hold_weak_fraction", float("nan"), "--config.masks-estimator.hold-weak-fraction"),
     ("static_match_margin", -1.0, "--config.masks-estimator.static-match-margin"),
     ("static_match_window_px", 4, "--config.masks-estimator.static-match-window-px"),
     ("carry_gap_frames", 0, "--config.masks-estimator.carry-gap-frames"),
