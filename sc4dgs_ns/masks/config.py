@@ -99,10 +99,10 @@ class MaskEstimatorConfig:
     last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
     object where the object moves too slowly for the flow to show it."""
     hold_weak_fraction: float = 0.3
-    """A carried region is looked for again at this fraction of the threshold, within grow_fraction of where the
-    flow carries it; where found it is held as if found (the hold_frames count restarts), in its new outline (0:
-    off): an object that moves too slowly for the threshold still stands out of the static background (s12-orbit
-    room: median 0.4-0.8 on the object over its last 13 frames, 0.03-0.07 on the background)."""
+    """A carried region whose median residual is at least this fraction of the threshold is held as if found (the
+    hold_frames count restarts there; 0: off): an object that moves too slowly for the threshold still stands out of
+    the static background (s12-orbit room: median 0.4-0.8 on the object over its last 13 frames, 0.03-0.07 on the
+    background)."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the frames carry_gap_frames before and after, warped
     by the flow."""

@@ -11,11 +11,14 @@ refitted to its flow (:func:`refit_translation_direction`) and, optionally, no r
 explains the pixel's appearance as well as the flow does (:func:`static_photometric_error`). Regions above the
 threshold are kept where they persist from frame to frame (:func:`persistent_regions`), are strong, or hold a seed
 (optionally flagged tracks), carried along by the flow from frame to frame, voted over time, snapped to the colour
-edges (:func:`refine_boundary`) and held through the frames where they vanish, for longer where tracks flagged as
-moving still mark them (:func:`hold_masks`) (:func:`densify_masks`).
+edges (:func:`refine_boundary`) and held through the frames where they vanish, each moved as one piece
+(:func:`carry_regions`), for longer where tracks flagged as moving still mark them or their residual stays above a
+weak level (:func:`hold_masks`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
+
+import os
 
 import cv2
 import numpy as np
@@ -24,6 +27,7 @@ from sc4dgs_ns.geometry import pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 
 MIN_Z = 1e-6
+RIGID = os.environ.get('RIGID', '1') == '1'
 
 
 def grey(rgb: np.ndarray) -> np.ndarray:
@@ -345,20 +349,17 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 
 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
-               backing: np.ndarray | None = None, residual: np.ndarray | None = None, weak_fraction: float = 0.0,
-               reach_px: int = 1) -> np.ndarray:
+               backing: np.ndarray | None = None, residual: np.ndarray | None = None,
+               weak_fraction: float = 0.0) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
     (or turns) stops showing against the background for a while but is still there. A carried region that holds a
     pixel of
     ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
-    count of frames restarts. With ``residual`` ``[N, H, W]`` (background residual in units of its threshold) and
-    ``weak_fraction`` > 0, a carried region is also looked for at that lower level within ``reach_px`` of where the
-    flow carries it (:func:`refind_regions`): where found there it is held as if found, in its new outline (an
-    object that moves too slowly for the threshold still stands out of the static background, and the flow, dragged
-    at the outline by the background, would shift a region carried over many frames off the object).
-    ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    count of frames restarts; so does one whose median ``residual`` ``[N, H, W]`` (background residual in units of
+    its threshold) is at least ``weak_fraction`` (> 0): the object still moves, too slowly for the threshold. Each
+    region is carried as one piece (:func:`carry_regions`). ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.zeros_like(raw)
@@ -377,11 +378,17 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
             j = i + back
             if 0 <= j < n and held[j].any():
                 f = flow(i, j)
-                carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
-                carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
+                if RIGID:
+                    carried, carried_age = carry_regions(held[j], age[j], f)
+                    carried_age = carried_age + gap
+                else:
+                    carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
+                                            borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
+                    carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
                 if backing is not None:
                     carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
+                if residual is not None and weak_fraction > 0:
+                    carried_age = np.where(_regions_above(carried, residual[i], weak_fraction), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
@@ -397,9 +404,6 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shrunk[found & (inside < 0.7 * areas)] = True
                 shrunk[0] = False
                 carried = ~found[labels]
-                if residual is not None and weak_fraction > 0:
-                    carried, refound = refind_regions(carried, residual[i] > weak_fraction, reach_px)
-                    carried_age = np.where(refound, 0.0, carried_age)
                 added = carried | shrunk[labels]
                 shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
                 held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
@@ -410,24 +414,46 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     return out
 
 
-def refind_regions(carried: np.ndarray, weak: np.ndarray, reach_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each connected region of ``carried`` ``[H, W]`` bool replaced by the connected regions of ``weak`` ``[H, W]``
-    bool within ``reach_px`` of it that overlap it, holes filled, where those cover at least half its area (else
-    kept as it is). Returns (the regions, the part found again ``[H, W]`` bool)."""
-    out, refound = carried.copy(), np.zeros_like(carried)
-    count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
+def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The regions ``held`` ``[H, W]`` bool of frame j, each moved as one piece into frame i by the median of the
+    flow ``flow`` ``[H, W, 2]`` (frame i -> j) over its inner pixels (those of frame i the flow takes onto it, eroded
+    by one pixel where any remain), with its smallest ``age`` ``[H, W]``. Returns (regions ``[H, W]`` bool, their age
+    ``[H, W]``, inf elsewhere). At an object's outline the flow follows the background for a pixel or two: a region
+    carried pixel by pixel over many frames slides off a slow object and leaves a trail."""
+    h, w = held.shape
+    out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
+    count, labels = cv2.connectedComponents(held.astype(np.uint8), connectivity=8)
+    landed = warp_by_flow_nearest(labels.astype(np.float32), flow)  # [H, W] label each pixel of i lands on
     for label in range(1, count):
-        region = labels == label
-        near = weak & cv2.dilate(region.astype(np.uint8), _disk(reach_px)).astype(bool)
-        near_count, near_labels = cv2.connectedComponents(near.astype(np.uint8), connectivity=8)
-        overlapping = np.zeros(near_count, bool)
-        overlapping[np.unique(near_labels[region & near])] = True
-        overlapping[0] = False
-        found = fill_holes(overlapping[near_labels])
-        if found.sum() >= 0.5 * region.sum():
-            out = (out & ~region) | found
-            refound |= found
-    return out, refound
+        onto = landed == label
+        if not onto.any():
+            continue
+        inner = cv2.erode(onto.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        dx, dy = np.median(flow[inner if inner.any() else onto], axis=0)
+        region = (labels == label).astype(np.float32)
+        moved = cv2.warpAffine(region, np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]]), (w, h),
+                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT) >= 0.5
+        out |= moved
+        out_age[moved] = np.minimum(out_age[moved], age[labels == label].min())
+    return out, out_age
+
+
+def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """:func:`warp_by_flow` with nearest sampling and 0 outside frame j (for labels)."""
+    h, w = flow.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+
+
+def _regions_above(mask: np.ndarray, values: np.ndarray, level: float) -> np.ndarray:
+    """``[H, W]`` bool: the connected regions of ``mask`` ``[H, W]`` bool whose median of ``values`` ``[H, W]`` is
+    at least ``level``."""
+    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    keep = np.zeros(count, bool)
+    for label in range(1, count):
+        keep[label] = np.median(values[labels == label]) >= level
+    return keep[labels]
 
 
 def _regions_holding(mask: np.ndarray, marks: np.ndarray) -> np.ndarray:
@@ -594,7 +620,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
         masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
-                           scaled, config.hold_weak_fraction, grow_px)
+                           scaled, config.hold_weak_fraction)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))

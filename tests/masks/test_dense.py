@@ -13,7 +13,7 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps, fill_holes,
-                                   hold_masks, persistent_regions, refind_regions, refine_boundary,
+                                   carry_regions, hold_masks, persistent_regions, refine_boundary,
                                    refit_translation_direction, static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -193,11 +193,36 @@ def test_hold_masks_leaves_no_trail_behind_a_region_found_again():
     assert (out == raw).all()
 
 
-def test_hold_masks_follows_a_slow_region_found_again_at_the_weak_level():
-    """A blob found on frames 0-3, then moving on (1 px per frame) with a residual of half the threshold, while the
-    flow (the background's, zero) would leave the held region where it was: with a weak level of 0.3 the region is
-    held in the blob's outline through every frame, past hold_frames; a far speck at that level is not taken; with a
-    weak level above the blob's residual (or none), the region stays put and is dropped after hold_frames."""
+def _dragged_flow(i: int, j: int) -> np.ndarray:
+    """Flow [H, W, 2] from frame i to frame j of a 10 x 10 blob at rows 20-29, columns 10 + k .. 19 + k on frame k
+    (1 px per frame) before a static background, as a smoothing flow gives it: the blob's motion on its inner
+    pixels, the background's (zero) on a 2-px band along its outline."""
+    out = np.zeros((H, W, 2), np.float32)
+    out[22:28, 12 + i: 18 + i, 0] = float(j - i)
+    return out
+
+
+def test_carry_regions_moves_a_region_as_one_piece():
+    """Carried pixel by pixel along the dragged flow, the blob of frame 5 stays where it was on frame 6 (the outline
+    follows the background); as one piece it lands exactly on the blob of frame 6, with the region's smallest
+    age."""
+    held = np.zeros((H, W), bool)
+    held[20:30, 15:25] = True
+    age = np.where(held, 3.0, np.inf).astype(np.float32)
+    age[20, 15] = 1.0
+    flow = _dragged_flow(6, 5)
+    moved, moved_age = carry_regions(held, age, flow)
+    expected = np.zeros((H, W), bool)
+    expected[20:30, 16:26] = True
+    assert (moved == expected).all()
+    assert (moved_age[expected] == 1.0).all() and np.isinf(moved_age[~expected]).all()
+    assert ((warp_by_flow(held.astype(np.float32), flow) >= 0.5) == held).all()
+
+
+def test_hold_masks_keeps_a_slow_region_while_the_weak_level_finds_it():
+    """The blob, found on frames 0-3 only, moves on at half the threshold (a static background at 0.02, a far speck
+    at 0.5 that no region reaches): with a weak level of 0.3 it is held in the blob's outline through every frame,
+    past hold_frames; with no weak level or one above the blob's residual, for hold_frames only."""
     n, gap, hold = 16, 1, 3
     blob = np.zeros((n, H, W), bool)
     for i in range(n):
@@ -208,34 +233,14 @@ def test_hold_masks_follows_a_slow_region_found_again_at_the_weak_level():
     residual[:, 50:53, 60:63] = 0.5
 
     def flow(i: int, j: int) -> np.ndarray:
-        return np.zeros((H, W, 2), np.float32)
+        return _dragged_flow(i, j)
 
-    held = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=0.3, reach_px=3)
+    held = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=0.3)
     assert (held == blob).all()
     for weak in (0.0, 0.6):
-        stuck = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=weak, reach_px=3)
-        assert all((stuck[i] == blob[3]).all() for i in range(4, 4 + hold))
-        assert not stuck[4 + hold:].any()
-
-
-def test_refind_regions_takes_the_weak_region_only_where_it_covers_half():
-    """A carried square is replaced by the overlapping weak region beside it (holes filled) that covers most of it;
-    a carried square with only a small weak patch on it is kept as carried; a weak region touching no carried one
-    is not taken."""
-    carried = np.zeros((H, W), bool)
-    carried[10:20, 10:20] = True
-    carried[10:20, 50:60] = True
-    weak = np.zeros((H, W), bool)
-    weak[12:22, 12:22] = True
-    weak[16, 16] = False  # a hole
-    weak[10:12, 50:55] = True
-    weak[40:50, 30:40] = True
-    out, refound = refind_regions(carried, weak, reach_px=3)
-    expected = np.zeros((H, W), bool)
-    expected[12:22, 12:22] = True
-    assert (refound == expected).all()
-    expected[10:20, 50:60] = True
-    assert (out == expected).all()
+        short = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=weak)
+        assert (short[:4 + hold] == blob[:4 + hold]).all()
+        assert not short[4 + hold:].any()
 
 
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():
