@@ -99,10 +99,13 @@ class MaskEstimatorConfig:
     last (the hold_frames count restarts there): a track's flag comes from all its frames, so it still marks the
     object where the object moves too slowly for the flow to show it."""
     hold_weak_fraction: float = 0.3
-    """A carried region whose median residual is at least this fraction of the threshold is held as if found (the
-    hold_frames count restarts there; 0: off): an object that moves too slowly for the threshold still stands out of
-    the static background (s12-orbit room: median 0.4-0.8 on the object over its last 13 frames, 0.03-0.07 on the
-    background)."""
+    """A carried region whose median residual is at least this fraction of the threshold, and hold_weak_contrast x
+    that of its surround, is held as if found (the hold_frames count restarts there; 0: off): an object that moves
+    too slowly for the threshold still stands out of the static background (s12-orbit room: median 0.4-0.8 on the
+    object over its last 13 frames, about 0.1 around it)..."""
+    hold_weak_contrast: float = 4.0
+    """... while a flow error at an occlusion edge raises its surround too (s1-orbit distant: a held false region at
+    a near pillar, median 0.2-0.5, 1.3-3 x its surround)."""
     temporal_window: int = 1
     """Temporal smoothing: majority vote with the masks of the frames carry_gap_frames before and after, warped
     by the flow."""
@@ -137,6 +140,7 @@ class MaskEstimatorConfig:
             (self.hold_frames >= 0, "hold_frames", "must be >= 0"),
             (_finite(self.hold_weak_fraction) and 0 <= self.hold_weak_fraction <= 1, "hold_weak_fraction",
              "must be in [0, 1] (0: off)"),
+            (_finite(self.hold_weak_contrast) and self.hold_weak_contrast >= 1, "hold_weak_contrast", "must be >= 1"),
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),

@@ -18,8 +18,6 @@ weak level (:func:`hold_masks`) (:func:`densify_masks`).
 
 from __future__ import annotations
 
-import os
-
 import cv2
 import numpy as np
 
@@ -27,7 +25,6 @@ from sc4dgs_ns.geometry import pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 
 MIN_Z = 1e-6
-RIGID = os.environ.get('RIGID', '1') == '1'
 
 
 def grey(rgb: np.ndarray) -> np.ndarray:
@@ -350,16 +347,16 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
                backing: np.ndarray | None = None, residual: np.ndarray | None = None,
-               weak_fraction: float = 0.0) -> np.ndarray:
+               weak_fraction: float = 0.0, weak_contrast: float = 1.0, ring_px: int = 9) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
-    (or turns) stops showing against the background for a while but is still there. A carried region that holds a
-    pixel of
-    ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found there: its
-    count of frames restarts; so does one whose median ``residual`` ``[N, H, W]`` (background residual in units of
-    its threshold) is at least ``weak_fraction`` (> 0): the object still moves, too slowly for the threshold. Each
-    region is carried as one piece (:func:`carry_regions`). ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    (or turns) stops showing against the background for a while but is still there. Each region is carried as one
+    piece (:func:`carry_regions`). A carried region that holds a pixel of ``backing`` ``[N, H, W]`` bool (e.g. the
+    sightings of tracks flagged as moving) is held as if found there: its count of frames restarts; so does one that
+    stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold) by
+    :func:`regions_standing_out` (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves,
+    too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.zeros_like(raw)
@@ -369,7 +366,6 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
         keep[np.unique(labels[persistent[i] & raw[i]])] = True
         keep[0] = False
         confirmed[i] = keep[labels]
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
         held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
         age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
@@ -378,17 +374,13 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
             j = i + back
             if 0 <= j < n and held[j].any():
                 f = flow(i, j)
-                if RIGID:
-                    carried, carried_age = carry_regions(held[j], age[j], f)
-                    carried_age = carried_age + gap
-                else:
-                    carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
-                                            borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
-                    carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
+                carried, carried_age = carry_regions(held[j], age[j], f)
+                carried_age += gap
                 if backing is not None:
                     carried_age = np.where(_regions_holding(carried, backing[i]), 0.0, carried_age)
                 if residual is not None and weak_fraction > 0:
-                    carried_age = np.where(_regions_above(carried, residual[i], weak_fraction), 0.0, carried_age)
+                    carried_age = np.where(regions_standing_out(carried, residual[i], weak_fraction, weak_contrast,
+                                                                ring_px), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
@@ -446,13 +438,22 @@ def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
                      borderValue=0)
 
 
-def _regions_above(mask: np.ndarray, values: np.ndarray, level: float) -> np.ndarray:
+def regions_standing_out(mask: np.ndarray, values: np.ndarray, level: float, contrast: float, ring_px: int
+                         ) -> np.ndarray:
     """``[H, W]`` bool: the connected regions of ``mask`` ``[H, W]`` bool whose median of ``values`` ``[H, W]`` is
-    at least ``level``."""
+    at least ``level`` and at least ``contrast`` x the median over their surround (the pixels 3 to ``ring_px`` away,
+    outside ``mask``): a slow object stands out of the static background around it, while a flow error at an
+    occlusion edge raises the residual of its surround as well."""
     count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     keep = np.zeros(count, bool)
     for label in range(1, count):
-        keep[label] = np.median(values[labels == label]) >= level
+        region = (labels == label).astype(np.uint8)
+        inside = float(np.median(values[labels == label]))
+        if inside < level:
+            continue
+        ring = cv2.dilate(region, _disk(max(ring_px, 3))).astype(bool) & ~cv2.dilate(region, _disk(2)).astype(bool)
+        ring &= ~mask
+        keep[label] = not ring.any() or inside >= contrast * float(np.median(values[ring]))
     return keep[labels]
 
 
@@ -620,7 +621,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
         masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
-                           scaled, config.hold_weak_fraction)
+                           scaled, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
     if config.dilation_px > 0:
         size = 2 * config.dilation_px + 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))

@@ -13,7 +13,7 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps, fill_holes,
-                                   carry_regions, hold_masks, persistent_regions, refine_boundary,
+                                   carry_regions, hold_masks, persistent_regions, refine_boundary, regions_standing_out,
                                    refit_translation_direction, static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -241,6 +241,25 @@ def test_hold_masks_keeps_a_slow_region_while_the_weak_level_finds_it():
         short = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=weak)
         assert (short[:4 + hold] == blob[:4 + hold]).all()
         assert not short[4 + hold:].any()
+
+
+def test_regions_standing_out_need_the_level_and_a_quiet_surround():
+    """Three regions at half the threshold: one on a quiet background (0.05 around it) stands out; one whose surround
+    is raised too (0.3, a flow error spreading along an occlusion edge) does not at a contrast of 4, but does at 1;
+    one on a quiet background below the level (0.2) does not."""
+    values = np.full((H, W), 0.05, np.float32)
+    mask = np.zeros((H, W), bool)
+    mask[10:20, 10:20] = True
+    values[10:20, 10:20] = 0.5
+    mask[10:20, 50:60] = True
+    values[5:25, 45:65] = 0.3
+    values[10:20, 50:60] = 0.5
+    mask[40:50, 30:40] = True
+    values[40:50, 30:40] = 0.2
+    out = regions_standing_out(mask, values, level=0.3, contrast=4.0, ring_px=6)
+    assert out[10:20, 10:20].all() and out.sum() == 100
+    loose = regions_standing_out(mask, values, level=0.3, contrast=1.0, ring_px=6)
+    assert loose[10:20, 50:60].all() and loose.sum() == 200
 
 
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():

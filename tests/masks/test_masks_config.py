@@ -27,6 +27,7 @@ def test_defaults_validate():
     ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
     ("hold_weak_fraction", 1.5, "--config.masks-estimator.hold-weak-fraction"),
     ("hold_weak_fraction", float("nan"), "--config.masks-estimator.hold-weak-fraction"),
+    ("hold_weak_contrast", 0.5, "--config.masks-estimator.hold-weak-contrast"),
     ("static_match_margin", -1.0, "--config.masks-estimator.static-match-margin"),
     ("static_match_window_px", 4, "--config.masks-estimator.static-match-window-px"),
     ("carry_gap_frames", 0, "--config.masks-estimator.carry-gap-frames"),
