@@ -102,7 +102,7 @@ class MaskEstimatorConfig:
     """A carried region whose median residual is at least this fraction of the threshold, and hold_weak_contrast x
     that of its surround, is held as if found (the hold_frames count restarts there; 0: off): an object that moves
     too slowly for the threshold still stands out of the static background (s12-orbit room: median 0.4-0.8 on the
-    object over its last 13 frames, about 0.1 around it)..."""
+    object over its last 13 frames, 0.07-0.2 around it)..."""
     hold_weak_contrast: float = 4.0
     """... while a flow error at an occlusion edge raises its surround too (s1-orbit distant: a held false region at
     a near pillar, median 0.2-0.5, 1.3-3 x its surround)."""
