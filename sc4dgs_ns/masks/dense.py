@@ -12,8 +12,8 @@ the appearance clearly better than the flow does (:func:`static_photometric_erro
 (:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
 (:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
 frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`) and held through the frames
-where they vanish, for longer where tracks flagged as moving still mark them (:func:`hold_masks`)
-(:func:`densify_masks`).
+where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as moving still
+mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`).
 """
 
 from __future__ import annotations
@@ -351,17 +351,20 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 
 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
-               backing: np.ndarray | None = None) -> np.ndarray:
+               backing: np.ndarray | None = None, residual: np.ndarray | None = None,
+               weak_fraction: float = 0.0, weak_contrast: float = 1.0, ring_px: int = 9) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
-    (or turns) stops showing against the background for a while but is still there. A carried region that holds a
-    pixel of ``backing`` ``[N, H, W]`` bool (e.g. the sightings of tracks flagged as moving) is held as if found
-    there: its count of frames restarts. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    (or turns) stops showing against the background for a while but is still there. Each region is carried as one
+    piece (:func:`carry_regions`). A carried region that holds a pixel of ``backing`` ``[N, H, W]`` bool (e.g. the
+    sightings of tracks flagged as moving) is held as if found there: its count of frames restarts; so does one that
+    stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold) by
+    :func:`regions_standing_out` (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves,
+    too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.stack([_regions_holding(raw[i], persistent[i]) for i in range(n)])
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
         held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
         age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
@@ -370,12 +373,14 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
             j = i + back
             if 0 <= j < n and held[j].any():
                 f = flow(i, j)
-                carried_age = cv2.remap(age[j], gx + f[..., 0], gy + f[..., 1], cv2.INTER_NEAREST,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf) + gap
-                carried = warp_by_flow(held[j].astype(np.float32), f) >= 0.5
+                carried, carried_age = carry_regions(held[j], age[j], f)
+                carried_age += gap
                 if backing is not None:  # backed where the object is not found at all (else it would trail)
                     backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
                     carried_age = np.where(backed, 0.0, carried_age)
+                if residual is not None and weak_fraction > 0:
+                    carried_age = np.where(regions_standing_out(carried, residual[i], weak_fraction, weak_contrast,
+                                                                ring_px), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
@@ -396,6 +401,63 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shown[i] = held[i]
         out |= shown
     return out
+
+
+def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The regions ``held`` ``[H, W]`` bool of frame j, each moved as one piece into frame i by the median of the
+    flow ``flow`` ``[H, W, 2]`` (frame i -> j) over its inner pixels (those of frame i the flow takes onto it, eroded
+    by one pixel where any remain), its ``age`` ``[H, W]`` moved along (per pixel: a part added later, e.g. the object
+    found again beside its old outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age
+    ``[H, W]``, inf elsewhere). At an object's outline the flow follows the background for a pixel or two: a region
+    carried pixel by pixel over many frames slides off a slow object and leaves a trail."""
+    h, w = held.shape
+    out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
+    count, labels = cv2.connectedComponents(held.astype(np.uint8), connectivity=8)
+    landed = warp_by_flow_nearest(labels.astype(np.float32), flow)  # [H, W] label each pixel of i lands on
+    for label in range(1, count):
+        onto = landed == label
+        if not onto.any():
+            continue
+        inner = cv2.erode(onto.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        dx, dy = np.median(flow[inner if inner.any() else onto], axis=0)
+        region = labels == label
+        shift = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+        moved = cv2.warpAffine(region.astype(np.float32), shift, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_CONSTANT) >= 0.5
+        moved_age = cv2.warpAffine(np.where(region, age, np.inf).astype(np.float32), shift, (w, h),
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=np.inf)
+        moved_age = np.where(np.isfinite(moved_age), moved_age, age[region].min())  # pixels the rounding added
+        out |= moved
+        out_age[moved] = np.minimum(out_age[moved], moved_age[moved])
+    return out, out_age
+
+
+def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """:func:`warp_by_flow` with nearest sampling and 0 outside frame j (for labels)."""
+    h, w = flow.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+
+
+def regions_standing_out(mask: np.ndarray, values: np.ndarray, level: float, contrast: float, ring_px: int
+                         ) -> np.ndarray:
+    """``[H, W]`` bool: the connected regions of ``mask`` ``[H, W]`` bool whose median of ``values`` ``[H, W]`` is
+    at least ``level`` and at least ``contrast`` x the median over their surround (the pixels 3 to ``ring_px`` away,
+    outside ``mask``): a slow object stands out of the static background around it, while a flow error at an
+    occlusion edge raises the residual of its surround as well."""
+    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    keep = np.zeros(count, bool)
+    for label in range(1, count):
+        region = (labels == label).astype(np.uint8)
+        inside = float(np.median(values[labels == label]))
+        if inside < level:
+            continue
+        ring = cv2.dilate(region, _disk(max(ring_px, 3))).astype(bool) & ~cv2.dilate(region, _disk(2)).astype(bool)
+        ring &= ~mask
+        keep[label] = not ring.any() or inside >= contrast * float(np.median(values[ring]))
+    return keep[labels]
 
 
 def _regions_holding(mask: np.ndarray, marks: np.ndarray) -> np.ndarray:
@@ -571,7 +633,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if config.hold_frames > 0:
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
-        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing)
+        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
+                           scaled, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
     if config.dilation_px > 0:
         masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),

@@ -1,8 +1,9 @@
 """Dense stage: the background residual of a flow is zero for every static depth in range (translating or rotating
 camera) and measures what moves otherwise; the mask clean-up keeps the supported regions and fills holes; regions
 that persist from frame to frame are kept, flickering ones are not, and confirmed ones are held through the frames
-where they vanish; GrabCut snaps a blurred outline to the edges; a pair's translation direction is refitted to its flow;
-a static depth explains a dragged flow's pixels by their appearance, not a moving patch's."""
+where they vanish, following them where the weak level still finds them; GrabCut snaps a blurred outline to the
+edges; a pair's translation direction is refitted to its flow; a static depth explains a dragged flow's pixels by
+their appearance, not a moving patch's."""
 
 from __future__ import annotations
 
@@ -11,10 +12,10 @@ import pytest
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, clean_mask, combine_gaps,
-                                   drop_static_explained, fill_holes, hold_masks, persistent_regions,
-                                   refine_boundary, refit_translation_direction, static_photometric_error,
-                                   window_abs_difference, window_patches, warp_by_flow)
+from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, carry_regions, clean_mask,
+                                   combine_gaps, drop_static_explained, fill_holes, hold_masks, persistent_regions,
+                                   refine_boundary, refit_translation_direction, regions_standing_out,
+                                   static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -209,6 +210,76 @@ def test_hold_masks_backing_does_not_keep_a_trail_where_the_object_is_found():
     assert max(m.sum() for m in out) <= 10 * (10 + 2 * (hold + 1))  # the first blob, carried for hold frames
     assert out[-1].sum() <= 10 * (4 + 2 * (hold + 1))
     assert all((out[i] >= raw[i]).all() for i in range(n))
+
+
+def _dragged_flow(i: int, j: int) -> np.ndarray:
+    """Flow [H, W, 2] from frame i to frame j of a 10 x 10 blob at rows 20-29, columns 10 + k .. 19 + k on frame k
+    (1 px per frame) before a static background, as a smoothing flow gives it: the blob's motion on its inner
+    pixels, the background's (zero) on a 2-px band along its outline."""
+    out = np.zeros((H, W, 2), np.float32)
+    out[22:28, 12 + i: 18 + i, 0] = float(j - i)
+    return out
+
+
+def test_carry_regions_moves_a_region_as_one_piece():
+    """Carried pixel by pixel along the dragged flow, the blob of frame 5 stays where it was on frame 6 (the outline
+    follows the background); as one piece it lands exactly on the blob of frame 6, each pixel's age moved along."""
+    held = np.zeros((H, W), bool)
+    held[20:30, 15:25] = True
+    age = np.where(held, 3.0, np.inf).astype(np.float32)
+    age[20, 15] = 1.0
+    flow = _dragged_flow(6, 5)
+    moved, moved_age = carry_regions(held, age, flow)
+    expected = np.zeros((H, W), bool)
+    expected[20:30, 16:26] = True
+    assert (moved == expected).all()
+    expected_age = np.where(expected, 3.0, np.inf)
+    expected_age[20, 16] = 1.0
+    assert (moved_age == expected_age).all()
+    assert ((warp_by_flow(held.astype(np.float32), flow) >= 0.5) == held).all()
+
+
+def test_hold_masks_keeps_a_slow_region_while_the_weak_level_finds_it():
+    """The blob, found on frames 0-3 only, moves on at half the threshold (a static background at 0.02, a far speck
+    at 0.5 that no region reaches): with a weak level of 0.3 it is held in the blob's outline through every frame,
+    past hold_frames; with no weak level or one above the blob's residual, for hold_frames only."""
+    n, gap, hold = 16, 1, 3
+    blob = np.zeros((n, H, W), bool)
+    for i in range(n):
+        blob[i, 20:30, 10 + i: 20 + i] = True
+    raw = blob.copy()
+    raw[4:] = False
+    residual = np.where(blob, 0.5, 0.02).astype(np.float32)
+    residual[:, 50:53, 60:63] = 0.5
+
+    def flow(i: int, j: int) -> np.ndarray:
+        return _dragged_flow(i, j)
+
+    held = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=0.3)
+    assert (held == blob).all()
+    for weak in (0.0, 0.6):
+        short = hold_masks(raw, raw.copy(), flow, gap, hold, residual=residual, weak_fraction=weak)
+        assert (short[:4 + hold] == blob[:4 + hold]).all()
+        assert not short[4 + hold:].any()
+
+
+def test_regions_standing_out_need_the_level_and_a_quiet_surround():
+    """Three regions at half the threshold: one on a quiet background (0.05 around it) stands out; one whose surround
+    is raised too (0.3, a flow error spreading along an occlusion edge) does not at a contrast of 4, but does at 1;
+    one on a quiet background below the level (0.2) does not."""
+    values = np.full((H, W), 0.05, np.float32)
+    mask = np.zeros((H, W), bool)
+    mask[10:20, 10:20] = True
+    values[10:20, 10:20] = 0.5
+    mask[10:20, 50:60] = True
+    values[5:25, 45:65] = 0.3
+    values[10:20, 50:60] = 0.5
+    mask[40:50, 30:40] = True
+    values[40:50, 30:40] = 0.2
+    out = regions_standing_out(mask, values, level=0.3, contrast=4.0, ring_px=6)
+    assert out[10:20, 10:20].all() and out.sum() == 100
+    loose = regions_standing_out(mask, values, level=0.3, contrast=1.0, ring_px=6)
+    assert loose[10:20, 50:60].all() and loose.sum() == 200
 
 
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():
