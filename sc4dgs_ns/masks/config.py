@@ -97,7 +97,7 @@ class MaskEstimatorConfig:
     are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
     the background for a while."""
     hold_track_backing: bool = True
-    """A carried region that holds a sighting of a track flagged as moving, and where nothing is found on that
+    """A carried region that holds a sighting of a track flagged as moving, and no pixel of the mask found on that
     frame, is held as long as such sightings last (the hold_frames count restarts there): a track's flag comes
     from all its frames, so it still marks the object where the object moves too slowly for the flow to show it."""
     hold_weak_fraction: float = 0.3

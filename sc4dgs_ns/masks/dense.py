@@ -358,7 +358,9 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     covers less than half of the carried region), for at most ``hold_frames`` frames: an object that slows down
     (or turns) stops showing against the background for a while but is still there. Each region is carried as one
     piece (:func:`carry_regions`). A carried region that holds a pixel of ``backing`` ``[N, H, W]`` bool (e.g. the
-    sightings of tracks flagged as moving) is held as if found there: its count of frames restarts; so does one that
+    sightings of tracks flagged as moving) and no pixel of ``raw`` on that frame is held as if found there: its
+    count of frames restarts (where ``raw`` finds part of it, the backing would keep its old positions, a trail,
+    alive); so does one that
     stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold) by
     :func:`regions_standing_out` (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves,
     too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
