@@ -370,12 +370,15 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
         held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
         age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
+        offsets: dict[int, np.ndarray] = {}  # [H, W, 2] per frame: the part of the held positions not yet moved
         for i in order:
             held[i], age[i] = confirmed[i], np.where(confirmed[i], 0.0, np.inf)
+            offsets[i] = np.zeros((h, w, 2), np.float32)
             j = i + back
+            offset_j = offsets.pop(j, None)  # frame j is carried from once per sweep
             if 0 <= j < n and held[j].any():
                 f = flow(i, j)
-                carried, carried_age = carry_regions(held[j], age[j], f)
+                carried, carried_age, carried_offset = carry_regions(held[j], age[j], offset_j, f)
                 carried_age += gap
                 if backing is not None:  # backed where the object is not found at all (else it would trail)
                     backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
@@ -399,21 +402,27 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
                 held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
                 age[i] = np.where(again, 0.0, np.where(carried, carried_age, age[i]))
+                offsets[i][carried] = carried_offset[carried]
             else:
                 shown[i] = held[i]
         out |= shown
     return out
 
 
-def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The regions ``held`` ``[H, W]`` bool of frame j, each moved as one piece into frame i by the median of the
     flow ``flow`` ``[H, W, 2]`` (frame i -> j) over its inner pixels (those of frame i the flow takes onto it, eroded
-    by one pixel where any remain), its ``age`` ``[H, W]`` moved along (per pixel: a part added later, e.g. the object
-    found again beside its old outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age
-    ``[H, W]``, inf elsewhere). At an object's outline the flow follows the background for a pixel or two: a region
-    carried pixel by pixel over many frames slides off a slow object and leaves a trail."""
+    by one pixel where any remain), in whole pixels: ``offset`` ``[H, W, 2]`` (x, y; pixels) is the part of each
+    pixel's position not yet moved, the region's median of it is added to the shift and what the rounding leaves is
+    carried on (a region moving 0.3 px per frame moves 1 px about every third frame, keeping its shape and area).
+    Its ``age`` ``[H, W]`` is moved along (per pixel: a part added later, e.g. the object found again beside its old
+    outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age ``[H, W]``, inf elsewhere,
+    their offset ``[H, W, 2]``, 0 elsewhere). At an object's outline the flow follows the background for a pixel or
+    two: a region carried pixel by pixel over many frames slides off a slow object and leaves a trail."""
     h, w = held.shape
     out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
+    out_offset = np.zeros((h, w, 2), np.float32)
     count, labels = cv2.connectedComponents(held.astype(np.uint8), connectivity=8)
     landed = warp_by_flow_nearest(labels.astype(np.float32), flow)  # [H, W] label each pixel of i lands on
     for label in range(1, count):
@@ -421,18 +430,17 @@ def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[
         if not onto.any():
             continue
         inner = cv2.erode(onto.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        dx, dy = np.median(flow[inner if inner.any() else onto], axis=0)
-        region = labels == label
-        shift = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
-        moved = cv2.warpAffine(region.astype(np.float32), shift, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_CONSTANT) >= 0.5
-        moved_age = cv2.warpAffine(np.where(region, age, np.inf).astype(np.float32), shift, (w, h),
-                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
-                                   borderValue=np.inf)
-        moved_age = np.where(np.isfinite(moved_age), moved_age, age[region].min())  # pixels the rounding added
-        out |= moved
-        out_age[moved] = np.minimum(out_age[moved], moved_age[moved])
-    return out, out_age
+        rows, cols = np.nonzero(labels == label)  # [P] the region's pixels in frame j
+        position = np.median(offset[rows, cols], axis=0) - np.median(flow[inner if inner.any() else onto], axis=0)
+        shift = np.round(position)  # [2] whole pixels (x, y)
+        rows_i, cols_i = rows + int(shift[1]), cols + int(shift[0])
+        inside = (rows_i >= 0) & (rows_i < h) & (cols_i >= 0) & (cols_i < w)
+        rows_i, cols_i, moved_age = rows_i[inside], cols_i[inside], age[rows[inside], cols[inside]]
+        younger = moved_age <= out_age[rows_i, cols_i]  # where regions meet, the younger pixel's age and offset
+        out[rows_i, cols_i] = True
+        out_age[rows_i[younger], cols_i[younger]] = moved_age[younger]
+        out_offset[rows_i[younger], cols_i[younger]] = position - shift
+    return out, out_age, out_offset
 
 
 def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
