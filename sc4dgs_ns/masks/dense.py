@@ -351,7 +351,7 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
 
 
 def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_frames: int, refine=None,
-               backing: np.ndarray | None = None, residual: np.ndarray | None = None,
+               backing: np.ndarray | None = None, residual: np.ndarray | None = None, known: np.ndarray | None = None,
                weak_fraction: float = 0.0, weak_contrast: float = 1.0, ring_px: int = 9) -> np.ndarray:
     """``raw`` ``[N, H, W]`` bool with its confirmed regions (those holding a pixel of ``persistent``) carried
     by the flow ``gap`` frames at a time, forward and backward, into the frames where they are not found (``raw``
@@ -360,10 +360,9 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     piece (:func:`carry_regions`). A carried region that holds a pixel of ``backing`` ``[N, H, W]`` bool (e.g. the
     sightings of tracks flagged as moving) and no pixel of ``raw`` on that frame is held as if found there: its
     count of frames restarts (where ``raw`` finds part of it, the backing would keep its old positions, a trail,
-    alive); so does one that
-    stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold) by
-    :func:`regions_standing_out` (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves,
-    too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    alive); so does one that stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold,
+    reliable where ``known`` ``[N, H, W]`` bool, everywhere if None) by :func:`regions_standing_out`
+    (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves, too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.stack([_regions_holding(raw[i], persistent[i]) for i in range(n)])
@@ -384,8 +383,9 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                     backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
                     carried_age = np.where(backed, 0.0, carried_age)
                 if residual is not None and weak_fraction > 0:
-                    carried_age = np.where(regions_standing_out(carried, residual[i], weak_fraction, weak_contrast,
-                                                                ring_px), 0.0, carried_age)
+                    reliable = np.ones((h, w), bool) if known is None else known[i]
+                    carried_age = np.where(regions_standing_out(carried, residual[i], reliable, weak_fraction,
+                                                                weak_contrast, ring_px), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
                 count, labels = cv2.connectedComponents(carried.astype(np.uint8), connectivity=8)
                 areas = np.bincount(labels.ravel(), minlength=count)
@@ -451,12 +451,14 @@ def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
                      borderValue=0)
 
 
-def regions_standing_out(mask: np.ndarray, values: np.ndarray, level: float, contrast: float, ring_px: int
-                         ) -> np.ndarray:
+def regions_standing_out(mask: np.ndarray, values: np.ndarray, known: np.ndarray, level: float, contrast: float,
+                         ring_px: int) -> np.ndarray:
     """``[H, W]`` bool: the connected regions of ``mask`` ``[H, W]`` bool whose median of ``values`` ``[H, W]`` is
     at least ``level`` and at least ``contrast`` x the median over their surround (the pixels 3 to ``ring_px`` away,
-    outside ``mask``): a slow object stands out of the static background around it, while a flow error at an
-    occlusion edge raises the residual of its surround as well."""
+    outside ``mask``, where ``known`` ``[H, W]`` bool says ``values`` is reliable): a slow object stands out of the
+    static background around it, while a flow error at an occlusion edge raises the residual of its surround as
+    well. A region with no reliable surround (e.g. all occluded) cannot show that contrast: its surround counts as
+    one at ``level``, so it stands out only with a median of ``contrast`` x ``level``."""
     count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     keep = np.zeros(count, bool)
     for label in range(1, count):
@@ -465,8 +467,8 @@ def regions_standing_out(mask: np.ndarray, values: np.ndarray, level: float, con
         if inside < level:
             continue
         ring = cv2.dilate(region, _disk(max(ring_px, 3))).astype(bool) & ~cv2.dilate(region, _disk(2)).astype(bool)
-        ring &= ~mask
-        keep[label] = not ring.any() or inside >= contrast * float(np.median(values[ring]))
+        ring &= ~mask & known
+        keep[label] = inside >= contrast * (float(np.median(values[ring])) if ring.any() else level)
     return keep[labels]
 
 
@@ -644,7 +646,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
         backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
         masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
-                           scaled, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
+                           scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
     if config.dilation_px > 0:
         masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),

@@ -317,10 +317,35 @@ def test_regions_standing_out_need_the_level_and_a_quiet_surround():
     values[10:20, 50:60] = 0.5
     mask[40:50, 30:40] = True
     values[40:50, 30:40] = 0.2
-    out = regions_standing_out(mask, values, level=0.3, contrast=4.0, ring_px=6)
+    known = np.ones((H, W), bool)
+    out = regions_standing_out(mask, values, known, level=0.3, contrast=4.0, ring_px=6)
     assert out[10:20, 10:20].all() and out.sum() == 100
-    loose = regions_standing_out(mask, values, level=0.3, contrast=1.0, ring_px=6)
+    loose = regions_standing_out(mask, values, known, level=0.3, contrast=1.0, ring_px=6)
     assert loose[10:20, 50:60].all() and loose.sum() == 200
+
+
+def test_regions_standing_out_judge_by_the_reliable_surround_only():
+    """Unreliable pixels (residual 0, not known) are not a quiet surround: a region at half the threshold whose
+    reliable surround is raised (0.3) while the rest of it is occluded does not stand out; one with no reliable
+    surround at all stands out only with a median of contrast x level (1.5 here, not 0.5); with every pixel known,
+    the zeros would have made both stand out."""
+    values = np.full((H, W), 0.05, np.float32)
+    known = np.ones((H, W), bool)
+    mask = np.zeros((H, W), bool)
+    mask[10:20, 10:20] = True  # raised surround on the left, occluded on the right
+    values[5:25, 5:25] = 0.3
+    values[5:25, 15:25] = 0.0
+    known[5:25, 15:25] = False
+    values[10:20, 10:20] = 0.5
+    mask[10:20, 50:60] = True  # no reliable surround, a weak median
+    values[4:26, 44:66], known[4:26, 44:66] = 0.0, False
+    values[10:20, 50:60] = 0.5
+    mask[35:45, 20:30] = True  # no reliable surround, a strong median
+    values[29:51, 14:36], known[29:51, 14:36] = 0.0, False
+    values[35:45, 20:30] = 1.5
+    out = regions_standing_out(mask, values, known, level=0.3, contrast=4.0, ring_px=6)
+    assert out[35:45, 20:30].all() and out.sum() == 100
+    assert regions_standing_out(mask, values, np.ones((H, W), bool), level=0.3, contrast=4.0, ring_px=6).sum() == 300
 
 
 def test_combine_gaps_believes_a_long_gap_only_as_far_as_the_shorter_one_supports_it():
