@@ -423,15 +423,17 @@ def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: n
     h, w = held.shape
     out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
     out_offset = np.zeros((h, w, 2), np.float32)
-    count, labels = cv2.connectedComponents(held.astype(np.uint8), connectivity=8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(held.astype(np.uint8), connectivity=8)
     landed = warp_by_flow_nearest(labels.astype(np.float32), flow)  # [H, W] label each pixel of i lands on
-    for label in range(1, count):
-        onto = landed == label
-        if not onto.any():
-            continue
-        inner = cv2.erode(onto.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        rows, cols = np.nonzero(labels == label)  # [P] the region's pixels in frame j
-        position = np.median(offset[rows, cols], axis=0) - np.median(flow[inner if inner.any() else onto], axis=0)
+    kernel = np.ones((3, 3), np.uint8)
+    inner = np.where(cv2.erode(landed, kernel) == cv2.dilate(landed, kernel), landed, 0)  # [H, W] 3x3 all one label
+    flow_inner, has_inner = _label_medians(inner, flow, count)  # [count, 2], [count]
+    flow_onto, has_onto = _label_medians(landed, flow, count)
+    for label in np.flatnonzero(has_onto[1:]) + 1:
+        x0, y0, box_w, box_h = stats[label, :4]
+        rows, cols = np.nonzero(labels[y0:y0 + box_h, x0:x0 + box_w] == label)  # [P] the region's pixels in frame j
+        rows, cols = rows + y0, cols + x0
+        position = np.median(offset[rows, cols], axis=0) - (flow_inner[label] if has_inner[label] else flow_onto[label])
         shift = np.round(position)  # [2] whole pixels (x, y)
         rows_i, cols_i = rows + int(shift[1]), cols + int(shift[0])
         inside = (rows_i >= 0) & (rows_i < h) & (cols_i >= 0) & (cols_i < w)
@@ -441,6 +443,21 @@ def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: n
         out_age[rows_i[younger], cols_i[younger]] = moved_age[younger]
         out_offset[rows_i[younger], cols_i[younger]] = position - shift
     return out, out_age, out_offset
+
+
+def _label_medians(labels: np.ndarray, values: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Median ``[count, C]`` of ``values`` ``[H, W, C]`` over the pixels of each label of ``labels`` ``[H, W]``
+    (0 .. count - 1; label 0 is skipped) and whether the label has any pixel ``[count]``."""
+    flat = labels.reshape(-1).astype(np.int64)
+    pixels = np.flatnonzero(flat > 0)
+    pixels = pixels[np.argsort(flat[pixels], kind="stable")]  # grouped by label
+    bounds = np.searchsorted(flat[pixels], np.arange(count + 1))  # [count + 1] start of each label's group
+    values = values.reshape(len(flat), -1)
+    medians = np.zeros((count, values.shape[1]), values.dtype)
+    has = bounds[1:] > bounds[:-1]
+    for label in np.flatnonzero(has):
+        medians[label] = np.median(values[pixels[bounds[label]:bounds[label + 1]]], axis=0)
+    return medians, has
 
 
 def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
@@ -459,16 +476,23 @@ def regions_standing_out(mask: np.ndarray, values: np.ndarray, known: np.ndarray
     static background around it, while a flow error at an occlusion edge raises the residual of its surround as
     well. A region with no reliable surround (e.g. all occluded) cannot show that contrast: its surround counts as
     one at ``level``, so it stands out only with a median of ``contrast`` x ``level``."""
-    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    h, w = mask.shape
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    radius = max(ring_px, 3)
+    outer, near = _disk(radius), _disk(2)
     keep = np.zeros(count, bool)
     for label in range(1, count):
-        region = (labels == label).astype(np.uint8)
-        inside = float(np.median(values[labels == label]))
+        x0, y0, box_w, box_h = stats[label, :4]  # the region's bounding box and its surround
+        r0, r1, c0, c1 = max(y0 - radius, 0), min(y0 + box_h + radius, h), max(x0 - radius, 0), min(x0 + box_w + radius, w)
+        region = labels[r0:r1, c0:c1] == label
+        inside = float(np.median(values[r0:r1, c0:c1][region]))
         if inside < level:
             continue
-        ring = cv2.dilate(region, _disk(max(ring_px, 3))).astype(bool) & ~cv2.dilate(region, _disk(2)).astype(bool)
-        ring &= ~mask & known
-        keep[label] = inside >= contrast * (float(np.median(values[ring])) if ring.any() else level)
+        region_u8 = region.astype(np.uint8)
+        ring = cv2.dilate(region_u8, outer).astype(bool) & ~cv2.dilate(region_u8, near).astype(bool)
+        ring &= ~mask[r0:r1, c0:c1] & known[r0:r1, c0:c1]
+        ring_values = values[r0:r1, c0:c1][ring]
+        keep[label] = inside >= contrast * (float(np.median(ring_values)) if len(ring_values) else level)
     return keep[labels]
 
 
@@ -553,30 +577,32 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
+    greys_float = [g.astype(np.float32) for g in greys]
+
     def static_better(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
-                      w2c_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Where ``residual`` [H, W] is above half the smallest threshold (tested [H, W] bool), whether some static
-        depth matches frame j's appearance better than ``static_match_ratio`` x the flow ``f_ij`` does [H, W]."""
-        tested = residual > 0.5 * config.min_flow_residual_px
+                      w2c_j: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where ``residual`` [H, W] is above half the smallest threshold inside ``region`` [H, W] bool (tested
+        [H, W] bool), whether some static depth matches frame j's appearance better than ``static_match_ratio`` x
+        the flow ``f_ij`` does [H, W]."""
+        tested = region & (residual > 0.5 * config.min_flow_residual_px)
         better = np.zeros_like(tested)
         rows, cols = np.nonzero(tested)
         if len(rows):
             pixels = np.stack([cols, rows], 1)
-            patches_i = window_patches(greys[i].astype(np.float32), pixels, config.static_match_window_px)
-            grey_j = greys[j].astype(np.float32)
-            by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
-            by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
+            patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
+            by_flow = window_abs_difference(patches_i, greys_float[j], pixels + 0.5 + f_ij[rows, cols])
+            by_static = static_photometric_error(patches_i, greys_float[j], pixels, w2c_i, w2c_j, K,
                                                  float(max_inverse_depth[i]))
             better[rows, cols] = by_static < config.static_match_ratio * by_flow
         return tested, better
 
-    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
-        is dragged along; 0 where none), where one was reliable [H, W], and (with ``static_region_fraction``) in how
-        many of the two a pixel was tested and explained better by a static depth (:func:`static_better`) [H, W]."""
+        is dragged along; 0 where none), where one was reliable [H, W], and per compared frame j what
+        :func:`static_better` needs: (j, flow, residual where reliable, the pair's two poses)."""
         best = np.full((h, w), np.inf)
-        tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
+        pairs = []
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
@@ -584,13 +610,10 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 if config.refit_translation:
                     w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
-                if config.static_region_fraction > 0:
-                    t_ij, b_ij = static_better(i, j, f_ij, np.where(reliable, r, 0.0), w2c_i, w2c_j)
-                    tested += t_ij
-                    better += b_ij
+                pairs.append((j, f_ij, np.where(reliable, r, 0.0), w2c_i, w2c_j))
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
         known = np.isfinite(best)
-        return np.where(known, best, 0.0), known, tested, better
+        return np.where(known, best, 0.0), known, pairs
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
     scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
@@ -598,19 +621,23 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     thresholds = []
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
-        levels = []
-        tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
+        levels, pairs = [], []
         for step in steps:
-            residual, reliable, tested_step, better_step = residual_at(i, step)
-            tested += tested_step
-            better += better_step
+            residual, reliable, pairs_step = residual_at(i, step)
+            pairs += pairs_step
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
             levels.append(np.where(reliable, residual / threshold, 0.0))
             known[i] |= reliable
             thresholds.append(threshold)
         scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
-        if config.static_region_fraction > 0:
+        if config.static_region_fraction > 0:  # tested only inside the regions drop_static_explained judges
+            region = scaled[i] > config.weak_fraction
+            tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
+            for j, f_ij, residual_ij, w2c_i, w2c_j in pairs:
+                tested_ij, better_ij = static_better(i, j, f_ij, residual_ij, w2c_i, w2c_j, region)
+                tested += tested_ij
+                better += better_ij
             scaled[i] = drop_static_explained(scaled[i], tested, better, config.weak_fraction,
                                               config.static_region_fraction)
         if progress is not None:
