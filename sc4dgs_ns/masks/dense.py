@@ -66,12 +66,15 @@ def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | N
     return flow, reliable & inside
 
 
-def warp_by_flow(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+def warp_by_flow(image: np.ndarray, flow: np.ndarray, interpolation: int = cv2.INTER_LINEAR,
+                 border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
     """``image`` ``[H, W, ...]`` of frame j sampled at ``x + flow(x)`` (``flow`` ``[H, W, 2]`` from frame i to j):
-    frame j's values seen from frame i (bilinear, border replicated)."""
+    frame j's values seen from frame i (``interpolation`` an OpenCV flag, bilinear by default, ``cv2.INTER_NEAREST``
+    for labels; outside frame j by the OpenCV ``border`` mode, replicated by default, 0 with
+    ``cv2.BORDER_CONSTANT``)."""
     h, w = flow.shape[:2]
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], interpolation, borderMode=border, borderValue=0)
 
 
 def forward_backward_px(flow_ab: np.ndarray, flow_ba: np.ndarray) -> np.ndarray:
@@ -424,7 +427,8 @@ def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: n
     out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
     out_offset = np.zeros((h, w, 2), np.float32)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(held.astype(np.uint8), connectivity=8)
-    landed = warp_by_flow_nearest(labels.astype(np.float32), flow)  # [H, W] label each pixel of i lands on
+    # [H, W] the label each pixel of frame i lands on (0 outside frame j)
+    landed = warp_by_flow(labels.astype(np.float32), flow, cv2.INTER_NEAREST, cv2.BORDER_CONSTANT)
     kernel = np.ones((3, 3), np.uint8)
     inner = np.where(cv2.erode(landed, kernel) == cv2.dilate(landed, kernel), landed, 0)  # [H, W] 3x3 all one label
     flow_inner, has_inner = _label_medians(inner, flow, count)  # [count, 2], [count]
@@ -458,14 +462,6 @@ def _label_medians(labels: np.ndarray, values: np.ndarray, count: int) -> tuple[
     for label in np.flatnonzero(has):
         medians[label] = np.median(values[pixels[bounds[label]:bounds[label + 1]]], axis=0)
     return medians, has
-
-
-def warp_by_flow_nearest(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """:func:`warp_by_flow` with nearest sampling and 0 outside frame j (for labels)."""
-    h, w = flow.shape[:2]
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=0)
 
 
 def regions_standing_out(mask: np.ndarray, values: np.ndarray, known: np.ndarray, level: float, contrast: float,

@@ -7,6 +7,7 @@ their appearance, not a moving patch's."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -83,6 +84,21 @@ def test_warp_by_flow_moves_a_mask_with_the_flow():
     flow[..., 0] = 5.0  # frame j content is 5 px to the right of frame i's
     seen_from_i = warp_by_flow(mask, flow)
     assert seen_from_i[20:30, 15:25].min() == 1 and seen_from_i.sum() == mask.sum()
+
+
+def test_warp_by_flow_nearest_keeps_labels_and_zeroes_outside():
+    """Nearest sampling with a constant border (labels): a 0.4 px shift keeps the labels whole and what lands
+    outside frame j is 0; bilinear with the replicated border blends and repeats the last column."""
+    labels = np.zeros((H, W), np.float32)
+    labels[20:30, 20:30], labels[:, -3:] = 2, 3
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[..., 0] = 2.4
+    nearest = warp_by_flow(labels, flow, cv2.INTER_NEAREST, cv2.BORDER_CONSTANT)
+    assert set(np.unique(nearest)) == {0, 2, 3}
+    assert (nearest[20:30, 18:28] == 2).all() and (nearest == 2).sum() == 100
+    assert (nearest[:, -2:] == 0).all() and (nearest[:, -5:-2] == 3).all()
+    bilinear = warp_by_flow(labels, flow)
+    assert (bilinear[:, -2:] == 3).all() and abs(bilinear[25, 17] - 0.8) <= 1 / 32  # remap weights in 1/32 steps
 
 
 def test_candidate_regions_need_area_and_a_high_median():
