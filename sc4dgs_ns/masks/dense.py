@@ -372,15 +372,12 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
         held, shown = np.zeros_like(raw), np.zeros_like(raw)  # what is carried on, what is output
         age = np.full((n, h, w), np.inf, np.float32)  # frames since the region was last found
-        offsets: dict[int, np.ndarray] = {}  # [H, W, 2] per frame: the part of the held positions not yet moved
         for i in order:
             held[i], age[i] = confirmed[i], np.where(confirmed[i], 0.0, np.inf)
-            offsets[i] = np.zeros((h, w, 2), np.float32)
             j = i + back
-            offset_j = offsets.pop(j, None)  # frame j is carried from once per sweep
             if 0 <= j < n and held[j].any():
                 f = flow(i, j)
-                carried, carried_age, carried_offset = carry_regions(held[j], age[j], offset_j, f)
+                carried, carried_age = carry_regions(held[j], age[j], f)
                 carried_age += gap
                 if backing is not None:  # backed where the object is not found at all (else it would trail)
                     backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
@@ -405,27 +402,23 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                 shown[i] = held[i] | (refine(i, added) if refine is not None and added.any() else added)
                 held[i] |= carried  # carried on unrefined: snapping each frame anew would let a held region creep
                 age[i] = np.where(again, 0.0, np.where(carried, carried_age, age[i]))
-                offsets[i][carried] = carried_offset[carried]
             else:
                 shown[i] = held[i]
         out |= shown
     return out
 
 
-def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The regions ``held`` ``[H, W]`` bool of frame j, each moved as one piece into frame i by the median of the
     flow ``flow`` ``[H, W, 2]`` (frame i -> j) over its inner pixels (those of frame i the flow takes onto it, eroded
-    by one pixel where any remain), in whole pixels: ``offset`` ``[H, W, 2]`` (x, y; pixels) is the part of each
-    pixel's position not yet moved, the region's median of it is added to the shift and what the rounding leaves is
-    carried on (a region moving 0.3 px per frame moves 1 px about every third frame, keeping its shape and area).
-    Its ``age`` ``[H, W]`` is moved along (per pixel: a part added later, e.g. the object found again beside its old
-    outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age ``[H, W]``, inf elsewhere,
-    their offset ``[H, W, 2]``, 0 elsewhere). At an object's outline the flow follows the background for a pixel or
-    two: a region carried pixel by pixel over many frames slides off a slow object and leaves a trail."""
+    by one pixel where any remain), its ``age`` ``[H, W]`` moved along (per pixel: a part added later, e.g. the object
+    found again beside its old outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age
+    ``[H, W]``, inf elsewhere). At an object's outline the flow follows the background for a pixel or two: a region
+    carried pixel by pixel over many frames slides off a slow object and leaves a trail. The shift is fractional,
+    sampled bilinearly and kept at >= 0.5 (bench/RESULTS.md issue 10: moving in whole pixels with the remainder
+    carried on cost IoU on the panel), so a region slower than 0.5 px per carry stays put."""
     h, w = held.shape
     out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
-    out_offset = np.zeros((h, w, 2), np.float32)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(held.astype(np.uint8), connectivity=8)
     # [H, W] the label each pixel of frame i lands on (0 outside frame j)
     landed = warp_by_flow(labels.astype(np.float32), flow, cv2.INTER_NEAREST, cv2.BORDER_CONSTANT)
@@ -434,19 +427,22 @@ def carry_regions(held: np.ndarray, age: np.ndarray, offset: np.ndarray, flow: n
     flow_inner, has_inner = _label_medians(inner, flow, count)  # [count, 2], [count]
     flow_onto, has_onto = _label_medians(landed, flow, count)
     for label in np.flatnonzero(has_onto[1:]) + 1:
-        x0, y0, box_w, box_h = stats[label, :4]
-        rows, cols = np.nonzero(labels[y0:y0 + box_h, x0:x0 + box_w] == label)  # [P] the region's pixels in frame j
-        rows, cols = rows + y0, cols + x0
-        position = np.median(offset[rows, cols], axis=0) - (flow_inner[label] if has_inner[label] else flow_onto[label])
-        shift = np.round(position)  # [2] whole pixels (x, y)
-        rows_i, cols_i = rows + int(shift[1]), cols + int(shift[0])
-        inside = (rows_i >= 0) & (rows_i < h) & (cols_i >= 0) & (cols_i < w)
-        rows_i, cols_i, moved_age = rows_i[inside], cols_i[inside], age[rows[inside], cols[inside]]
-        younger = moved_age <= out_age[rows_i, cols_i]  # where regions meet, the younger pixel's age and offset
-        out[rows_i, cols_i] = True
-        out_age[rows_i[younger], cols_i[younger]] = moved_age[younger]
-        out_offset[rows_i[younger], cols_i[younger]] = position - shift
-    return out, out_age, out_offset
+        dx, dy = flow_inner[label] if has_inner[label] else flow_onto[label]
+        x0, y0, box_w, box_h = stats[label, :4]  # the region's bounding box, grown by the shift: the crop it moves in
+        pad = int(np.ceil(max(abs(dx), abs(dy)))) + 2
+        r0, r1, c0, c1 = max(y0 - pad, 0), min(y0 + box_h + pad, h), max(x0 - pad, 0), min(x0 + box_w + pad, w)
+        region = labels[r0:r1, c0:c1] == label
+        shift = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+        size = (c1 - c0, r1 - r0)
+        moved = cv2.warpAffine(region.astype(np.float32), shift, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_CONSTANT) >= 0.5
+        moved_age = cv2.warpAffine(np.where(region, age[r0:r1, c0:c1], np.inf).astype(np.float32), shift, size,
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=np.inf)
+        moved_age = np.where(np.isfinite(moved_age), moved_age, age[r0:r1, c0:c1][region].min())  # added by rounding
+        out[r0:r1, c0:c1] |= moved
+        out_age[r0:r1, c0:c1][moved] = np.minimum(out_age[r0:r1, c0:c1][moved], moved_age[moved])
+    return out, out_age
 
 
 def _label_medians(labels: np.ndarray, values: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:

@@ -175,24 +175,6 @@ def test_hold_masks_carries_a_confirmed_region_for_a_while():
     assert not hold_masks(raw, np.zeros_like(raw), flow, gap, hold)[4:].any()
 
 
-def test_hold_masks_carries_a_slow_region_along():
-    """A blob moving 0.3 px per frame, found on frame 0 only: held through the following frames, it moves with the
-    object (3 px over 10 frames, within a pixel) and keeps its area."""
-    n, gap, hold = 11, 1, 12
-    raw = np.zeros((n, H, W), bool)
-    raw[0, 20:30, 10:20] = True
-
-    def flow(i: int, j: int) -> np.ndarray:
-        out = np.zeros((H, W, 2), np.float32)
-        out[..., 0] = 0.3 * (j - i)
-        return out
-
-    out = hold_masks(raw, raw.copy(), flow, gap, hold)
-    for i in range(1, n):
-        rows, cols = np.nonzero(out[i])
-        assert len(rows) == 100 and abs(cols.mean() - 14.5 - 0.3 * i) <= 1.0
-
-
 def test_hold_masks_keeps_a_region_while_flagged_tracks_mark_it():
     """The same blob, found on frames 0-3 only: with a flagged track's sightings on it (frames 4-9), it is held
     through those frames and hold_frames more; without them, hold_frames only."""
@@ -263,37 +245,14 @@ def test_carry_regions_moves_a_region_as_one_piece():
     age = np.where(held, 3.0, np.inf).astype(np.float32)
     age[20, 15] = 1.0
     flow = _dragged_flow(6, 5)
-    moved, moved_age, moved_offset = carry_regions(held, age, np.zeros((H, W, 2), np.float32), flow)
+    moved, moved_age = carry_regions(held, age, flow)
     expected = np.zeros((H, W), bool)
     expected[20:30, 16:26] = True
     assert (moved == expected).all()
     expected_age = np.where(expected, 3.0, np.inf)
     expected_age[20, 16] = 1.0
     assert (moved_age == expected_age).all()
-    assert not moved_offset.any()  # a whole pixel: nothing left over
     assert ((warp_by_flow(held.astype(np.float32), flow) >= 0.5) == held).all()
-
-
-def test_carry_regions_follows_a_slow_region_in_whole_pixels():
-    """A blob (and a second one, moving up) carried frame after frame by a flow of 0.3 px per frame (0.45 px for the
-    second): each keeps its area and lies where the accumulated motion puts it, within half a pixel, the fraction
-    carried along instead of being lost (a region slower than 0.5 px per frame was never moved) or growing it."""
-    speed_px = np.array([0.3, -0.45])  # [2] x of the first blob, y of the second (pixels per frame)
-    held = np.zeros((H, W), bool)
-    held[20:30, 10:20] = True
-    held[40:50, 50:60] = True
-    age = np.where(held, 0.0, np.inf).astype(np.float32)
-    offset = np.zeros((H, W, 2), np.float32)
-    flow = np.zeros((H, W, 2), np.float32)  # frame i -> the frame before: minus the motion
-    flow[:35, :, 0] = -speed_px[0]
-    flow[35:, :, 1] = -speed_px[1]
-    for k in range(1, 11):
-        held, age, offset = carry_regions(held, age, offset, flow)
-        rows, cols = np.nonzero(held[:35])
-        assert len(rows) == 100 and abs(cols.mean() - 14.5 - k * speed_px[0]) <= 0.5
-        rows, cols = np.nonzero(held[35:])
-        assert len(rows) == 100 and abs(rows.mean() + 35 - 44.5 - k * speed_px[1]) <= 0.5
-        assert np.isfinite(age[held]).all()
 
 
 def test_hold_masks_keeps_a_slow_region_while_the_weak_level_finds_it():
