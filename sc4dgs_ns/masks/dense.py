@@ -365,7 +365,8 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     count of frames restarts (where ``raw`` finds part of it, the backing would keep its old positions, a trail,
     alive); so does one that stands out of ``residual`` ``[N, H, W]`` (background residual in units of its threshold,
     reliable where ``known`` ``[N, H, W]`` bool, everywhere if None) by :func:`regions_standing_out`
-    (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves, too slowly for the threshold. ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
+    (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves, too slowly for the threshold.
+    ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
     out = raw.copy()
     confirmed = np.stack([_regions_holding(raw[i], persistent[i]) for i in range(n)])
