@@ -476,7 +476,8 @@ def regions_standing_out(mask: np.ndarray, values: np.ndarray, known: np.ndarray
     keep = np.zeros(count, bool)
     for label in range(1, count):
         x0, y0, box_w, box_h = stats[label, :4]  # the region's bounding box and its surround
-        r0, r1, c0, c1 = max(y0 - radius, 0), min(y0 + box_h + radius, h), max(x0 - radius, 0), min(x0 + box_w + radius, w)
+        r0, r1 = max(y0 - radius, 0), min(y0 + box_h + radius, h)
+        c0, c1 = max(x0 - radius, 0), min(x0 + box_w + radius, w)
         region = labels[r0:r1, c0:c1] == label
         inside = float(np.median(values[r0:r1, c0:c1][region]))
         if inside < level:
