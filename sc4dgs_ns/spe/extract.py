@@ -3,7 +3,8 @@
 Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
-mask) are drawn at random (seeded), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
+mask) are drawn in a seeded random order of pixels (the same
+whatever the mask), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
 Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, on a frame narrower than
 ``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only if they survive into the next
 frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
@@ -91,11 +92,23 @@ class StructuralPoints:
                    config_json=str(arrays["config_json"]))
 
 
+def pixel_priorities(seed: int, frame: int, width: int, height: int) -> np.ndarray:
+    """``[H, W]`` float64 in [0, 1): the random order in which a frame's candidates are drawn, one value per pixel
+    seeded by ``seed`` and the ``frame`` index. The order does not depend on which candidates exist, so a slightly
+    different motion mask only removes the candidates it covers and leaves the other picks as they were (a
+    permutation of the candidate list would reshuffle every pick of the frame and of the frames after it)."""
+    return np.random.default_rng((seed, frame)).random((height, width))
+
+
 def spaced_random_subset(candidates: np.ndarray, existing: np.ndarray, count: int, min_distance: float,
-                         rng: np.random.Generator) -> np.ndarray:
-    """Up to ``count`` rows of ``candidates`` ``[M, 2]`` in random order, each at least ``min_distance`` from the
-    ``existing`` points ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``."""
-    order = rng.permutation(len(candidates))
+                         priority: np.ndarray) -> np.ndarray:
+    """Up to ``count`` rows of ``candidates`` ``[M, 2]`` (pixel centres) in the order of their pixels' ``priority``
+    ``[H, W]`` (lowest first, :func:`pixel_priorities`), each at least ``min_distance`` from the ``existing`` points
+    ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``."""
+    height, width = priority.shape
+    cols = np.clip(np.floor(candidates[:, 0]).astype(np.int64), 0, width - 1)  # pixel j covers [j, j + 1)
+    rows = np.clip(np.floor(candidates[:, 1]).astype(np.int64), 0, height - 1)
+    order = np.argsort(priority[rows, cols], kind="stable")
     if min_distance <= 0:
         return candidates[order[:count]]
     cell = min_distance  # grid of occupied cells: only the 3 x 3 neighbourhood needs checking
@@ -160,7 +173,6 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     small = width < config.small_frame_width_px
     tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
-    rng = np.random.default_rng(config.seed)
     moving = None
     if frames.masks is not None:
         moving = np.stack([dilate_mask(m, config.mask_dilation_px) for m in frames.masks])  # [N, H, W]
@@ -200,8 +212,9 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
         candidates = structural_candidates(frames.rgb[i], mask_i, config.canny_low, config.canny_high,
                                            config.maxfilter_window, config.border_px)
         existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
+        priority = pixel_priorities(config.seed, i, width, height)  # [H, W]
         wanted = need * config.candidate_pool_factor
-        pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, rng)
+        pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, priority)
         if len(pool) < wanted and config.canny_adaptive_quantile < 1:  # fill up with the frame's fainter edges
             low, high = contrast_thresholds(frames.rgb[i], config.canny_adaptive_quantile,
                                             config.canny_low / max(config.canny_high, 1e-9))
@@ -209,13 +222,13 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
                 faint = structural_candidates(frames.rgb[i], mask_i, min(low, config.canny_low), high,
                                               config.maxfilter_window, config.border_px)
                 more = spaced_random_subset(faint, np.concatenate([existing, pool]), wanted - len(pool),
-                                            config.min_distance_px, rng)
+                                            config.min_distance_px, priority)
                 pool = np.concatenate([pool, more])
         if len(pool) < wanted and small and config.corner_fill_quality > 0:  # then with the frame's corners
             corners = corner_candidates(frames.rgb[i], mask_i, config.corner_fill_quality, config.lk_window_px,
                                         config.border_px)
             more = spaced_random_subset(corners, np.concatenate([existing, pool]), wanted - len(pool),
-                                        config.min_distance_px, rng)
+                                        config.min_distance_px, priority)
             pool = np.concatenate([pool, more])
         if len(pool) == 0:
             if len(candidates) == 0:

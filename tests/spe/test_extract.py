@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -132,6 +133,25 @@ def test_seed_makes_it_deterministic() -> None:
     np.testing.assert_array_equal(a.point_ids, b.point_ids)
     assert not np.array_equal(a.points_2d, c.points_2d)
 
+
+
+def test_a_slightly_larger_mask_leaves_the_other_picks_as_they_were() -> None:
+    """The draw order is fixed per pixel: growing the mask by 2 px removes the candidates it covers, and the points
+    away from it stay the same ones (a fresh permutation of the candidate list reshuffled them all)."""
+    n, height, width = 8, 120, 160
+    masks = np.zeros((n, height, width), dtype=bool)
+    masks[:, 40:80, 60:100] = True
+    rgb = np.repeat(blob_texture(height, width, seed=5)[None], n, axis=0)
+    config = SpeConfig(points_per_frame=60, reseed_threshold=50, mask_dilation_px=0, min_distance_px=6.0)
+    wider = np.stack([cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) for m in masks])
+    picks = []
+    for m in (masks, wider):
+        points = extract_structural_points(make_frames(rgb, m), config, tracker=DriftTracker(), progress=False)
+        xy = points.points_2d[0][points.point_ids[0] >= 0]  # [K, 2] the first frame's points
+        far = (xy[:, 0] < 50) | (xy[:, 0] > 110) | (xy[:, 1] < 30) | (xy[:, 1] > 90)  # > 10 px from both masks
+        picks.append({tuple(p) for p in np.round(xy[far], 2).tolist()})
+    assert len(picks[0]) >= 30
+    assert len(picks[0] & picks[1]) >= 0.9 * len(picks[0])
 
 def test_tracks_npz_round_trip(tmp_path: Path) -> None:
     frames = make_frames(translated_video(5, 96, 128, (0.4, 0.2)))
