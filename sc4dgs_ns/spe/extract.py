@@ -2,14 +2,14 @@
 
 Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
-again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of the summed RGB gradient magnitude, minus the dilated motion
-mask) are drawn in a seeded random order of pixels (the same
-whatever the mask), spaced by ``min_distance_px`` (a faint frame fills up with the candidates of
-Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, on a frame narrower than
+again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of
+the summed RGB gradient magnitude, minus the dilated motion mask) are drawn in a seeded random order of pixels that
+does not depend on the mask (:func:`pixel_priorities`), spaced by ``min_distance_px`` (a faint frame fills up with the
+candidates of Canny thresholds relative to its contrast, ``canny_adaptive_quantile``, then, on a frame narrower than
 ``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only if they survive into the next
-frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The tracker
-follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the image
-or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
+frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The
+tracker follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the
+image or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
 """
 
 from __future__ import annotations
