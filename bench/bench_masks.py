@@ -2,9 +2,10 @@
 (images only, copied to a temporary folder: the masks are estimated), and compared: mask IoU against the given
 masks, and the calibration difference (focal, reprojection error, and the estimated-mask cameras against the
 given-mask cameras after Sim3 alignment, sc4dgs_ns/calib/metrics.py). Synthetic scenes are also scored against
-their ground-truth cameras.
+their ground-truth cameras. With ``--dilated PX`` a third calibration uses the given masks grown by PX pixels: how
+much the calibration moves with a small mask change, the yardstick for the estimated masks' difference.
 
-    .venv/bin/python bench/bench_masks.py --seeds 1 2 --append-results
+    .venv/bin/python bench/bench_masks.py --seeds 1 2 --dilated 2 --append-results
 
 Prints a table and, with --append-results, appends it to bench/RESULTS.md under "## Motion masks (issue 10)".
 """
@@ -43,11 +44,24 @@ COLUMNS = [("scene", "{}"), ("iou", "{:.3f}"), ("moving_pct", "{:.1f}"), ("est_m
            ("err_px_est", "{:.3f}"), ("pose_ate_pct", "{:.3f}"), ("pose_rot_deg", "{:.3f}"),
            ("gt_focal_err_pct_given", "{:.3f}"), ("gt_focal_err_pct_est", "{:.3f}"), ("gt_ate_pct_given", "{:.3f}"),
            ("gt_ate_pct_est", "{:.3f}"), ("gt_rot_deg_given", "{:.3f}"), ("gt_rot_deg_est", "{:.3f}"),
+           ("gt_focal_err_pct_dil", "{:.3f}"), ("gt_ate_pct_dil", "{:.3f}"), ("gt_rot_deg_dil", "{:.3f}"),
            ("masks_s", "{:.1f}")]
 
 
-def compare(scene: Path, workdir: Path, gt_cameras: Path | None) -> dict:
-    """Calibrate ``scene`` with its masks and with them hidden; the row of the table."""
+def dilated_copy(scene: Path, out: Path, radius_px: int) -> Path:
+    """``scene``'s images and its masks grown by a disc of ``radius_px`` pixels, in ``out``."""
+    import cv2
+
+    shutil.copytree(scene / "images", out / "images")
+    (out / "masks").mkdir()
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    for path in sorted((scene / "masks").glob("*.png")):
+        cv2.imwrite(str(out / "masks" / path.name), cv2.dilate(_read_png(path), disc))
+    return out
+
+
+def compare(scene: Path, workdir: Path, gt_cameras: Path | None, dilated_px: int = 0) -> dict:
+    """Calibrate ``scene`` with its masks, with them hidden and (``dilated_px`` > 0) with them grown; the row."""
     given_out = workdir / f"{scene.name}_given"
     given = calibrate_scene(scene, given_out, CalibrationConfig(use_cache=False, masks="given"), progress=False)
     hidden = workdir / f"{scene.name}_hidden"
@@ -64,9 +78,13 @@ def compare(scene: Path, workdir: Path, gt_cameras: Path | None) -> dict:
            "err_px_est": est.mean_error_px, "pose_ate_pct": 100 * pose.ate_relative,
            "pose_rot_deg": pose.rotation_error_deg_median, "masks_s": est.timings_s.get("masks", float("nan")),
            "total_s": elapsed}
+    results = [("given", given), ("est", est)]
+    if dilated_px > 0:
+        grown = dilated_copy(scene, workdir / f"{scene.name}_dilated", dilated_px)
+        results.append(("dil", calibrate_scene(grown, None, CalibrationConfig(use_cache=False), progress=False)))
     if gt_cameras is not None:
         gt = read_cameras(gt_cameras)
-        for key, result in (("given", given), ("est", est)):
+        for key, result in results:
             m = camera_metrics(read_cameras(result.transforms_path), gt)
             row.update({f"gt_focal_err_pct_{key}": 100 * m.focal_relative_error, f"gt_ate_pct_{key}": 100 * m.ate_relative,
                         f"gt_rot_deg_{key}": m.rotation_error_deg_median})
@@ -93,6 +111,8 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=240)
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--no-davis", action="store_true")
+    parser.add_argument("--dilated", type=int, default=0, metavar="PX",
+                        help="also calibrate with the given masks grown by PX pixels (synthetic scenes)")
     parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
     parser.add_argument("--append-results", action="store_true")
     args = parser.parse_args()
@@ -115,7 +135,7 @@ def main() -> None:
                 config = SynthConfig(preset=preset, layout=layout, object_path=path, width=args.width,
                                      height=args.width * 3 // 4, num_frames=args.frames, supersample=1, seed=seed)
                 scene = generate_scene(config, workdir / name, show_progress=False)
-                row = compare(scene, workdir, scene / "gt_transforms.json")
+                row = compare(scene, workdir, scene / "gt_transforms.json", args.dilated)
             else:
                 scene = workdir / name
                 shutil.copytree(source, scene)
