@@ -516,7 +516,9 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
     """``mask`` ``[H, W]`` bool snapped to the colour edges of ``rgb`` ``[H, W, 3]`` uint8 (OpenCV GrabCut): the
     mask eroded by ``band_px // 2`` is surely moving, the pixels more than ``band_px`` outside it surely static,
     between them GrabCut decides from colour models of both sides (the flow blurs an object's outline by a few
-    pixels). Runs on the bounding box of the band plus a margin of static pixels."""
+    pixels). Runs on the bounding box of the band plus a margin of static pixels. GrabCut's k-means draws from
+    OpenCV's per-thread RNG, which is reset to its initial state first: the result depends on the inputs alone, not
+    on what ran before in the process."""
     if mask.sum() < 16 or band_px < 1:
         return mask
     h, w = mask.shape
@@ -534,6 +536,7 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
         return mask
     background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
     bgr = np.ascontiguousarray(rgb[r0:r1, c0:c1, ::-1])
+    cv2.setRNGSeed(0)  # 0 restores the initial state of cv::RNG
     cv2.grabCut(bgr, labels, None, background, foreground, iterations, cv2.GC_INIT_WITH_MASK)
     out = np.zeros_like(mask)
     out[r0:r1, c0:c1] = (labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD)

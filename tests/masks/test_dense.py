@@ -151,6 +151,17 @@ def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
     assert not refine_boundary(rgb, np.zeros((H, W), bool), band_px=5).any()
 
 
+def test_refine_boundary_does_not_depend_on_what_ran_before():
+    """GrabCut's k-means draws from OpenCV's shared RNG: on colour noise, where its start matters, the same call
+    gives the same mask after other OpenCV work moved the RNG on."""
+    rgb = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    rows, cols = np.mgrid[:H, :W]
+    mask = np.hypot(rows - 30, cols - 40) <= 14
+    first = refine_boundary(rgb, mask, band_px=5)
+    cv2.randu(np.zeros((64, 64), np.float32), 0, 1)
+    np.testing.assert_array_equal(refine_boundary(rgb, mask, band_px=5), first)
+
+
 def test_hold_masks_carries_a_confirmed_region_for_a_while():
     """A blob moving 1 px per frame is found on frames 0-3 only (confirmed there) and an unconfirmed speck on frame
     1: the blob is carried on through frames 4.. 4 + hold_frames - 1 along the flow, the speck is not."""
