@@ -147,12 +147,13 @@ def main() -> None:
     for row in rows:
         table.add_row(*[fmt.format(row[c]) if c in row else "-" for c, fmt in COLUMNS])
     console.print(table)
+    print(table_markdown(rows))  # the whole table, also where the terminal is too narrow for it
     if args.append_results:
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         note = (f"{stamp}, CPU {platform.machine()}, {os.cpu_count()} cores (shared with other jobs), "
                 f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '-')}; `bench/bench_masks.py --seeds "
                 f"{' '.join(map(str, args.seeds))}`: synthetic {args.width}x{args.width * 3 // 4}, {args.frames} frames, "
-                "supersample 1 (the estimator was tuned on seeds 0-2 and 7 only). given = calibration with "
+                "supersample 1 (the estimator is tuned on seeds 0-7 only). given = calibration with "
                 "the scene's masks, est = masks hidden and estimated; iou = estimated vs given masks over all pixels; "
                 "pose_* = estimated-mask cameras vs given-mask cameras after Sim3 alignment; gt_* = vs the "
                 "generator's cameras.")

@@ -20,7 +20,9 @@ COLMAP_DIR = "sparse/0"
 PLY_FILE = "structural_points.ply"
 POINTS_FILE = "structural_points.npz"
 TRAJECTORY_FILE = "trajectory.png"
-CACHE_VERSION = 2
+CACHE_VERSION = 3
+"""Part of the cache key: raised when the same inputs and settings give other results (3: SPE draws masked frames
+in a mask-independent order; GrabCut starts from a reset RNG)."""
 LOSSES = ("huber", "cauchy", "l2")
 
 
