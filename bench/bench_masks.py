@@ -81,7 +81,8 @@ def compare(scene: Path, workdir: Path, gt_cameras: Path | None, dilated_px: int
     results = [("given", given), ("est", est)]
     if dilated_px > 0:
         grown = dilated_copy(scene, workdir / f"{scene.name}_dilated", dilated_px)
-        results.append(("dil", calibrate_scene(grown, None, CalibrationConfig(use_cache=False), progress=False)))
+        results.append(("dil", calibrate_scene(grown, None, CalibrationConfig(use_cache=False, masks="given"),
+                                               progress=False)))
     if gt_cameras is not None:
         gt = read_cameras(gt_cameras)
         for key, result in results:

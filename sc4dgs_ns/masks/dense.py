@@ -368,6 +368,7 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
     (``weak_fraction`` > 0; ``weak_contrast``, ``ring_px``): the object still moves, too slowly for the threshold.
     ``flow(i, j)`` -> ``[H, W, 2]`` from frame i to frame j."""
     n, h, w = raw.shape
+    everywhere = np.ones((h, w), bool)  # the reliable pixels where ``known`` is not given
     out = raw.copy()
     confirmed = np.stack([_regions_holding(raw[i], persistent[i]) for i in range(n)])
     for order, back in ((range(n), -gap), (range(n - 1, -1, -1), gap)):
@@ -384,7 +385,7 @@ def hold_masks(raw: np.ndarray, persistent: np.ndarray, flow, gap: int, hold_fra
                     backed = _regions_holding(carried, backing[i]) & ~_regions_holding(carried, raw[i])
                     carried_age = np.where(backed, 0.0, carried_age)
                 if residual is not None and weak_fraction > 0:
-                    reliable = np.ones((h, w), bool) if known is None else known[i]
+                    reliable = everywhere if known is None else known[i]
                     carried_age = np.where(regions_standing_out(carried, residual[i], reliable, weak_fraction,
                                                                 weak_contrast, ring_px), 0.0, carried_age)
                 carried &= carried_age <= hold_frames
@@ -416,8 +417,9 @@ def carry_regions(held: np.ndarray, age: np.ndarray, flow: np.ndarray) -> tuple[
     found again beside its old outline, does not renew the older part). Returns (regions ``[H, W]`` bool, their age
     ``[H, W]``, inf elsewhere). At an object's outline the flow follows the background for a pixel or two: a region
     carried pixel by pixel over many frames slides off a slow object and leaves a trail. The shift is fractional,
-    sampled bilinearly and kept at >= 0.5 (bench/RESULTS.md issue 10: moving in whole pixels with the remainder
-    carried on cost IoU on the panel), so a region slower than 0.5 px per carry stays put."""
+    sampled bilinearly and thresholded at 0.5 (bench/RESULTS.md issue 10: moving in whole pixels with the remainder
+    carried on cost IoU on the panel): a region shifted by under 0.5 px along one axis stays put, and a diagonal
+    sub-pixel shift wears its trailing corner away a little on every carry."""
     h, w = held.shape
     out, out_age = np.zeros_like(held), np.full((h, w), np.inf, np.float32)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(held.astype(np.uint8), connectivity=8)
@@ -574,7 +576,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
         return flows[(i, j)]
 
-    greys_float = [g.astype(np.float32) for g in greys]
+    greys_float = [g.astype(np.float32) for g in greys] if config.static_region_fraction > 0 else []
 
     def static_better(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
                       w2c_j: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

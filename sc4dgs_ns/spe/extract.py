@@ -7,9 +7,9 @@ the summed RGB gradient magnitude, minus the dilated motion mask) are drawn in a
 an order of pixels that does not depend on the mask, :func:`pixel_priorities`), spaced by ``min_distance_px`` (a
 faint frame fills up with the candidates of Canny thresholds relative to its contrast, ``canny_adaptive_quantile``,
 then, on a frame narrower than ``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only
-if they survive into the next frame, and given new indices ``H .. H + k - 1`` into the shared 3D points (``k = min(num, tau - survivors)``). The
-tracker follows them forward; a point loses its credit for good at the first frame where it is invisible, leaves the
-image or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
+if they survive into the next frame, and given new indices ``H .. H + k - 1`` into the shared 3D points
+(``k = min(num, tau - survivors)``). The tracker follows them forward; a point loses its credit for good at the first
+frame where it is invisible, leaves the image or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
 """
 
 from __future__ import annotations
@@ -102,17 +102,17 @@ def pixel_priorities(seed: int, frame: int, width: int, height: int) -> np.ndarr
 
 
 def spaced_random_subset(candidates: np.ndarray, existing: np.ndarray, count: int, min_distance: float,
-                         order: np.ndarray | np.random.Generator) -> np.ndarray:
+                         priority: np.ndarray | np.random.Generator) -> np.ndarray:
     """Up to ``count`` rows of ``candidates`` ``[M, 2]`` (pixel centres), each at least ``min_distance`` from the
-    ``existing`` points ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``. ``order`` is either the
-    ``[H, W]`` priorities of :func:`pixel_priorities` (lowest first) or a generator drawing a permutation of the
-    list."""
-    if isinstance(order, np.random.Generator):
-        order = order.permutation(len(candidates))
+    ``existing`` points ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``, tried in the order of
+    ``priority``: the ``[H, W]`` values of :func:`pixel_priorities` (lowest first) or a generator drawing a
+    permutation of the list."""
+    if isinstance(priority, np.random.Generator):
+        order = priority.permutation(len(candidates))
     else:
-        cols = np.clip(np.floor(candidates[:, 0]).astype(np.int64), 0, order.shape[1] - 1)  # pixel j: [j, j + 1)
-        rows = np.clip(np.floor(candidates[:, 1]).astype(np.int64), 0, order.shape[0] - 1)
-        order = np.argsort(order[rows, cols], kind="stable")
+        cols = np.clip(np.floor(candidates[:, 0]).astype(np.int64), 0, priority.shape[1] - 1)  # pixel j: [j, j + 1)
+        rows = np.clip(np.floor(candidates[:, 1]).astype(np.int64), 0, priority.shape[0] - 1)
+        order = np.argsort(priority[rows, cols], kind="stable")
     if min_distance <= 0:
         return candidates[order[:count]]
     cell = min_distance  # grid of occupied cells: only the 3 x 3 neighbourhood needs checking

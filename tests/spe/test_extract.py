@@ -14,7 +14,8 @@ from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.frames import Frames, load_frames
 from sc4dgs_ns.geometry import normalised_times, project_points
 from sc4dgs_ns.spe.config import SpeConfig
-from sc4dgs_ns.spe.extract import TRACKS_KEYS, StructuralPoints, extract_structural_points, run_spe
+from sc4dgs_ns.spe.extract import (TRACKS_KEYS, StructuralPoints, extract_structural_points, run_spe,
+                                   spaced_random_subset)
 from spe_fixtures import blob_texture, translated_video
 
 
@@ -134,6 +135,16 @@ def test_seed_makes_it_deterministic() -> None:
     assert not np.array_equal(a.points_2d, c.points_2d)
 
 
+def test_spaced_subset_follows_the_priority_of_each_candidates_pixel() -> None:
+    """Pixel j covers [j, j + 1): x = 3.99 takes pixel 3's priority, x = 4.0 pixel 4's; lowest first."""
+    priority = np.zeros((2, 6))
+    priority[0] = [0.5, 0.5, 0.5, 0.9, 0.1, 0.5]
+    candidates = np.array([[3.99, 0.5], [4.0, 0.5]], np.float32)
+    picked = spaced_random_subset(candidates, np.zeros((0, 2), np.float32), 2, 0.0, priority)
+    np.testing.assert_array_equal(picked, candidates[::-1])
+    priority[0, 3], priority[0, 4] = 0.1, 0.9
+    picked = spaced_random_subset(candidates, np.zeros((0, 2), np.float32), 1, 0.0, priority)
+    np.testing.assert_array_equal(picked, candidates[:1])
 
 def test_a_slightly_larger_mask_leaves_the_other_picks_as_they_were() -> None:
     """The draw order is fixed per pixel: growing the mask by 2 px removes the candidates it covers, and the points
@@ -148,10 +159,11 @@ def test_a_slightly_larger_mask_leaves_the_other_picks_as_they_were() -> None:
     for m in (masks, wider):
         points = extract_structural_points(make_frames(rgb, m), config, tracker=DriftTracker(), progress=False)
         xy = points.points_2d[0][points.point_ids[0] >= 0]  # [K, 2] the first frame's points
-        far = (xy[:, 0] < 50) | (xy[:, 0] > 110) | (xy[:, 1] < 30) | (xy[:, 1] > 90)  # > 10 px from both masks
+        far = (xy[:, 0] < 50) | (xy[:, 0] > 110) | (xy[:, 1] < 30) | (xy[:, 1] > 90)  # > 8 px from both masks
         picks.append({tuple(p) for p in np.round(xy[far], 2).tolist()})
     assert len(picks[0]) >= 30
     assert len(picks[0] & picks[1]) >= 0.9 * len(picks[0])
+
 
 def test_tracks_npz_round_trip(tmp_path: Path) -> None:
     frames = make_frames(translated_video(5, 96, 128, (0.4, 0.2)))
