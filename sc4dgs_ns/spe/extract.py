@@ -9,7 +9,8 @@ faint frame fills up with the candidates of Canny thresholds relative to its con
 then, on a frame narrower than ``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only
 if they survive into the next frame, and given new indices ``H .. H + k - 1`` into the shared 3D points
 (``k = min(num, tau - survivors)``). The tracker follows them forward; a point loses its credit for good at the first
-frame where it is invisible, leaves the image or lands on the dilated mask. Finally 3D points seen in fewer than two frames are dropped and ids renumbered.
+frame where it is invisible, leaves the image or lands on the dilated mask. Finally 3D points seen in fewer than two
+frames are dropped and ids renumbered.
 """
 
 from __future__ import annotations
