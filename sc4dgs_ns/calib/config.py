@@ -90,7 +90,8 @@ class SolverConfig:
     this many noise sigmas: below it, track drift under a pure rotation (measured 30-35 sigmas on rendered pans)
     could be explaining it."""
     close_score_fraction: float = 0.02
-    """Warn when the two best models' scores differ by less than this fraction of the best score."""
+    """Two models whose scores differ by less than this fraction of the best score are a near tie: the simpler one
+    (static, then rotation, then translating) is kept and a warning says so."""
     min_inlier_share: float = 0.5
     """Warn when the chosen model keeps fewer than this fraction of the observations."""
     min_frame_inliers: int = 6

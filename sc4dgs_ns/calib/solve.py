@@ -376,12 +376,31 @@ def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig, obs: O
     return [f for f in fits if not f.note] or fits
 
 
+MODEL_ORDER = ("static", "rotation", "translating")  # fewest parameters first
+
+
+def near_best(fits: list[ModelFit], tie_fraction: float) -> list[ModelFit]:
+    """The scored fits whose score is within ``tie_fraction`` of the best (lowest) score, the best included."""
+    lowest = min(f.score for f in fits)
+    return [f for f in fits if f.score - lowest <= tie_fraction * abs(lowest)]
+
+
+def choose_fit(fits: list[ModelFit], tie_fraction: float) -> ModelFit:
+    """The scored fit with the lowest score, unless a simpler model (:data:`MODEL_ORDER`) scores within
+    ``tie_fraction`` of the best score: a near tie goes to the simpler model (its best-scoring fit). Near ties
+    between rotation and translating come from weak parallax (a pan over a distant or planar scene, a few residual
+    moving tracks), where the translating fit is poorly conditioned and the rotation model's adjustment still frees
+    regularised translations."""
+    return min(near_best(fits, tie_fraction), key=lambda f: (MODEL_ORDER.index(f.name), f.score))
+
+
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
     """Self-calibrate cameras, one focal and the H points from observations (default mode).
 
     The static, rotation-only and translating models are all fitted to every frame (or only the one forced by
-    ``config.motion``) and the lowest robust BIC-like score (:func:`score_fits`) wins; translating fits are scored
-    after a screening adjustment, and the winner's is then completed."""
+    ``config.motion``) and the lowest robust BIC-like score (:func:`score_fits`) wins, near ties going to the
+    simpler model (:func:`choose_fit`); translating fits are scored after a screening adjustment, and the winner's
+    is then completed."""
     if config.max_keyframes and obs.num_frames > config.max_keyframes:
         return _solve_keyframes(obs, width, height, config)
     if config.motion not in ("auto", "static", "rotation", "translating"):
@@ -425,27 +444,30 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
                          "started from these tracks; use --config.solver.motion auto")
     var = score_fits(fits, config.outlier_sigmas)
     eligible = _eligible(fits, var, config, obs)
-    best = min(eligible, key=lambda f: f.score)
-    if best.name == "translating":  # the screening adjustment, completed, then judged again
+    screened = [f for f in near_best(eligible, config.close_score_fraction) if f.name == "translating"]
+    if screened:  # the best screened translating fit, completed, then judged again
+        top = min(screened, key=lambda f: f.score)
         tic = time.perf_counter()
-        refined = _fit_translating(best.rec, best.valid, obs, config, best.init, best.focal_init, rounds=3,
+        refined = _fit_translating(top.rec, top.valid, obs, config, top.init, top.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
-        fits = [refined if f is best else f for f in fits]
+        fits = [refined if f is top else f for f in fits]
         var = score_fits(fits, config.outlier_sigmas)
         eligible = _eligible(fits, var, config, obs)
-        best = min(eligible, key=lambda f: f.score)  # the completed fit, unless completing it lost its frames
+    best = choose_fit(eligible, config.close_score_fraction)
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
     ranked = sorted(per_model.values(), key=lambda f: f.score)
     choice = ", ".join(f"{f.name} {f.score:.0f}" for f in ranked)
-    why = f"model selection ({'forced' if config.motion != 'auto' else 'lowest score wins'}): {choice}"
+    rule = "forced" if config.motion != "auto" else (
+        f"lowest score wins, the simpler model within {config.close_score_fraction:.0%}")
+    why = f"model selection ({rule}): {choice}"
     warning = ""
     if len(ranked) > 1 and ranked[1].score - ranked[0].score < config.close_score_fraction * abs(ranked[0].score):
         warning = (f"{ranked[0].name} and {ranked[1].name} score within {config.close_score_fraction:.0%} "
-                   f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous; check the result "
-                   f"or force a model with --config.solver.motion")
+                   f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous, {best.name} kept as "
+                   "the simpler model; check the result or force a model with --config.solver.motion")
     share = float(best.inlier.mean())
     if share < config.min_inlier_share:
         warning = "; ".join(w for w in (warning, (

@@ -100,6 +100,19 @@ def test_model_score_counts_parameters_and_caps_outliers():
     assert fits[0].residual_term == pytest.approx(990 * 2 * np.log(2) + 10 * 9.0)  # sigma^2 = median e^2 / 2 ln 2
 
 
+def test_a_near_tie_goes_to_the_simpler_model():
+    from sc4dgs_ns.calib.solve import ModelFit, choose_fit
+
+    def fit(name, score):
+        return ModelFit(name, "", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1), 0.0, 1.0, 1.0, 1, score=score)
+
+    rotation, translating = fit("rotation", 10_150.0), fit("translating", 10_000.0)  # 1.5 % apart
+    assert choose_fit([translating, rotation], 0.02) is rotation
+    assert choose_fit([translating, rotation], 0.01) is translating
+    assert choose_fit([rotation, translating, fit("static", 10_100.0)], 0.02).name == "static"
+    assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02).score == 9_990.0
+
+
 @pytest.mark.parametrize("kind", ["orbit", "rotate"])
 def test_frames_with_few_points_are_registered_after_the_others(kind):
     """Frame 3 keeps 5 points (of its longest tracks) and frame 7 one: the clip is calibrated without them, frame 3 is then registered on

@@ -70,10 +70,7 @@ issue 9: orbit box_room, seed 7, focal 0.30 % with estimated masks against 0.003
 @pytest.mark.slow
 @pytest.mark.parametrize("preset, layout", [
     ("orbit", "room"),
-    pytest.param("rotate", "room", marks=pytest.mark.xfail(strict=False, reason=(
-        "known failure, bench/RESULTS.md issue 10: with the estimated masks the model selection picks translating "
-        "over rotation by 0.3 % of the score (18347 against 18402; rotation 0.22 against 0.033 deg with the given "
-        "masks' rotation model)"))),
+    ("rotate", "room"),
     ("orbit", "box_room"), ("orbit", "facade"), ("orbit", "distant")])
 def test_calibration_with_estimated_masks_is_as_good(tmp_path_factory, preset, layout):
     """Error with estimated masks <= 1.5 x the error with the given masks (+ :data:`SLACK`)."""
