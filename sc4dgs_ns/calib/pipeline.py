@@ -83,6 +83,7 @@ def hash_inputs(frames: Frames, config: CalibrationConfig, file_paths: Sequence[
     digest.update(json.dumps(list(file_paths)).encode())
     cfg = config.to_json()
     cfg.pop("use_cache", None)
+    cfg.get("masks_estimator", {}).pop("flow_memory_gb", None)  # how much memory, not what comes out
     digest.update(json.dumps(cfg, sort_keys=True).encode())
     digest.update(reference_digest.encode())
     digest.update(str(CACHE_VERSION).encode())

@@ -62,6 +62,9 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
+    flow_memory_gb: float = 2.0
+    """Memory kept for the flows between frame pairs (about 8 a frame, 4.7 MB each at 960x540): beyond it the least
+    recently used are dropped and computed again when needed (slower, the same masks)."""
     refit_translation: bool = True
     """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
     length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
@@ -120,7 +123,7 @@ class MaskEstimatorConfig:
     def validate(self, prefix: str = "--config.masks-estimator.") -> None:
         """Raise :class:`InputError` naming the first setting that cannot work."""
         positive = ("epipolar_sigmas", "epipolar_min_px", "residual_sigmas", "min_residual_px", "flow_sigmas",
-                    "min_flow_residual_px", "flow_fb_threshold_px")
+                    "min_flow_residual_px", "flow_fb_threshold_px", "flow_memory_gb")
         checks = [
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),

@@ -18,6 +18,8 @@ mark them or their residual stays above a weak level (:func:`hold_masks`) (:func
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import cv2
 import numpy as np
 
@@ -64,6 +66,31 @@ def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | N
     inside = (target[..., 0] >= 0) & (target[..., 0] <= w - 1) & (target[..., 1] >= 0) & (target[..., 1] <= h - 1)
     flow = np.stack([target[..., 0] - gx, target[..., 1] - gy], -1).astype(np.float32)
     return flow, reliable & inside
+
+
+class FlowCache:
+    """The flows between frame pairs, computed on first use by ``compute(i, j)`` (-> flow [H, W, 2], reliable
+    [H, W], as :func:`pair_flow`) and kept up to ``max_bytes``: beyond it the least recently used pair is dropped
+    and computed again when asked for (the same arrays: the flow is deterministic). Callers must not modify them."""
+
+    def __init__(self, compute, max_bytes: float):
+        self._compute, self._max_bytes = compute, max_bytes
+        self._pairs: OrderedDict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._bytes = 0
+        self.computed = 0  # flows computed, recomputations included
+
+    def __call__(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        if (i, j) in self._pairs:
+            self._pairs.move_to_end((i, j))
+            return self._pairs[(i, j)]
+        value = self._compute(i, j)
+        self.computed += 1
+        self._pairs[(i, j)] = value
+        self._bytes += sum(a.nbytes for a in value)
+        while self._bytes > self._max_bytes and len(self._pairs) > 1:
+            _, dropped = self._pairs.popitem(last=False)
+            self._bytes -= sum(a.nbytes for a in dropped)
+        return value
 
 
 def warp_by_flow(image: np.ndarray, flow: np.ndarray, interpolation: int = cv2.INTER_LINEAR,
@@ -567,14 +594,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if n < 2:
         return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
-    flows: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
-    def flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-        if (i, j) not in flows:
-            rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
-            homography = K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
-            flows[(i, j)] = pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
-        return flows[(i, j)]
+    def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
+        homography = K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
+        return pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
+
+    flow = FlowCache(compute_flow, config.flow_memory_gb * 1e9)
 
     greys_float = [g.astype(np.float32) for g in greys] if config.static_region_fraction > 0 else []
 
@@ -676,4 +702,4 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if config.dilation_px > 0:
         masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
-                   "occluded_fraction_mean": float(1 - known.mean())}
+                   "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed}

@@ -415,3 +415,32 @@ def test_drop_static_explained_drops_a_region_a_static_depth_explains_and_keeps_
     assert out[10:30, 5:25].max() == 0.0
     assert np.array_equal(out[10:30, 45:65], scaled[10:30, 45:65])
     assert np.array_equal(drop_static_explained(scaled, tested, better, 0.5, 0.45), scaled)
+
+
+def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
+    """A static camera over a textured wall, a bright square moving 3 px a frame: the square is found, and with
+    memory for one flow only (flows dropped and computed again) the masks are the same."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rng = np.random.default_rng(0)
+    wall = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 1.5)
+    n, side = 8, 16
+    square = cv2.GaussianBlur(rng.uniform(0, 255, (side, side)).astype(np.float32), (0, 0), 1.5)
+    rgb = np.repeat(np.repeat(wall[None, ..., None], n, 0), 3, -1)
+    truth = np.zeros((n, H, W), bool)
+    for i in range(n):
+        x = 10 + 3 * i
+        rgb[i, 20:20 + side, x:x + side] = square[..., None]
+        truth[i, 20:20 + side, x:x + side] = True
+    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    w2c = np.repeat(np.eye(4)[None], n, 0)
+    config = MaskEstimatorConfig()
+    args = (rgb, w2c, K, np.zeros(n), [np.zeros((0, 2))] * n)
+    masks, stats = densify_masks(*args, config)
+    little, little_stats = densify_masks(*args, replace(config, flow_memory_gb=1e-9))
+    iou = (masks & truth).sum() / (masks | truth).sum()
+    assert iou > 0.6, iou
+    assert np.array_equal(masks, little)
+    assert little_stats["flows_computed"] > stats["flows_computed"]
