@@ -7,6 +7,10 @@ much the calibration moves with a small mask change, the yardstick for the estim
 
     .venv/bin/python bench/bench_masks.py --seeds 1 2 --dilated 2 --append-results
 
+With ``--varied`` every synthetic scene also draws, from its seed and kind, what the fixed set keeps constant: the
+size (160-320 px wide), the frame count (20-45), the texture, the focal length (0.55-1.1 x width), anti-aliasing,
+image noise, a lighting change and a second object (:func:`varied_config`).
+
 Prints a table and, with --append-results, appends it to bench/RESULTS.md under "## Motion masks (issue 10)".
 """
 
@@ -46,6 +50,25 @@ COLUMNS = [("scene", "{}"), ("iou", "{:.3f}"), ("moving_pct", "{:.1f}"), ("est_m
            ("gt_ate_pct_est", "{:.3f}"), ("gt_rot_deg_given", "{:.3f}"), ("gt_rot_deg_est", "{:.3f}"),
            ("gt_focal_err_pct_dil", "{:.3f}"), ("gt_ate_pct_dil", "{:.3f}"), ("gt_rot_deg_dil", "{:.3f}"),
            ("masks_s", "{:.1f}")]
+
+
+def varied_config(preset: str, layout: str, path: str, seed: int) -> tuple[SynthConfig, str]:
+    """A scene of this kind with its size, frames, texture, focal, anti-aliasing, noise, lighting and object count
+    drawn from ``seed`` and the kind; and a name suffix listing them."""
+    rng = np.random.default_rng([seed, SYNTHETIC.index((preset, layout, path))])
+    width = int(rng.choice([160, 240, 320]))
+    frames = int(rng.choice([20, 30, 45]))
+    texture = str(rng.choice(["waves", "patches", "bricks"]))
+    focal = round(float(rng.uniform(0.55, 1.1)) * width, 1)
+    supersample, noise = int(rng.choice([1, 2])), float(rng.choice([0.0, 2.0]))
+    lighting = bool(rng.random() < 0.3)
+    objects = 1 if path == "cross" else int(rng.choice([1, 2]))
+    config = SynthConfig(preset=preset, layout=layout, object_path=path, width=width, height=width * 3 // 4,
+                         num_frames=frames, focal_px=focal, texture=texture, supersample=supersample,
+                         noise_std=noise, lighting_change=lighting, num_objects=objects, seed=seed)
+    suffix = (f"-{width}px-{frames}f-{texture}-f{focal:.0f}-ss{supersample}-n{noise:.0f}" + ("-light" if lighting else "")
+              + (f"-{objects}obj" if objects > 1 else ""))
+    return config, suffix
 
 
 def dilated_copy(scene: Path, out: Path, radius_px: int) -> Path:
@@ -115,6 +138,8 @@ def main() -> None:
     parser.add_argument("--dilated", type=int, default=0, metavar="PX",
                         help="also calibrate with the given masks grown by PX pixels (synthetic scenes)")
     parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
+    parser.add_argument("--varied", action="store_true",
+                        help="draw each synthetic scene's size, frames, texture, focal, noise ... from its seed")
     parser.add_argument("--append-results", action="store_true")
     args = parser.parse_args()
     console = Console(width=300)
@@ -127,15 +152,17 @@ def main() -> None:
         for seed in args.seeds:
             for preset, layout, path in SYNTHETIC:
                 name = f"s{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "")
-                jobs.append((name, (preset, layout, path, seed), "synthetic"))
+                config = SynthConfig(preset=preset, layout=layout, object_path=path, width=args.width,
+                                     height=args.width * 3 // 4, num_frames=args.frames, supersample=1, seed=seed)
+                if args.varied:
+                    config, suffix = varied_config(preset, layout, path, seed)
+                    name += suffix
+                jobs.append((name, config, "synthetic"))
         for name, source, kind in jobs:
             if args.only and not any(o in name for o in args.only):
                 continue
             if kind == "synthetic":
-                preset, layout, path, seed = source
-                config = SynthConfig(preset=preset, layout=layout, object_path=path, width=args.width,
-                                     height=args.width * 3 // 4, num_frames=args.frames, supersample=1, seed=seed)
-                scene = generate_scene(config, workdir / name, show_progress=False)
+                scene = generate_scene(source, workdir / name, show_progress=False)
                 row = compare(scene, workdir, scene / "gt_transforms.json", args.dilated)
             else:
                 scene = workdir / name
@@ -153,8 +180,10 @@ def main() -> None:
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         note = (f"{stamp}, CPU {platform.machine()}, {os.cpu_count()} cores (shared with other jobs), "
                 f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '-')}; `bench/bench_masks.py --seeds "
-                f"{' '.join(map(str, args.seeds))}`: synthetic {args.width}x{args.width * 3 // 4}, {args.frames} frames, "
-                "supersample 1 (the estimator is tuned on seeds 0-7 only). given = calibration with "
+                f"{' '.join(map(str, args.seeds))}{' --varied' if args.varied else ''}`: synthetic "
+                + ("scenes of varied size, frames, texture, focal, anti-aliasing, noise, lighting, objects (in the "
+                   "names)" if args.varied else f"{args.width}x{args.width * 3 // 4}, {args.frames} frames, supersample 1")
+                + " (the estimator is tuned on seeds 0-7 only). given = calibration with "
                 "the scene's masks, est = masks hidden and estimated; iou = estimated vs given masks over all pixels; "
                 "pose_* = estimated-mask cameras vs given-mask cameras after Sim3 alignment; gt_* = vs the "
                 "generator's cameras.")
