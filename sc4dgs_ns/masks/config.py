@@ -79,6 +79,15 @@ class MaskEstimatorConfig:
     """Window of that appearance match (pixels, odd)."""
     max_inverse_depth_factor: float = 1.5
     """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
+    range_track_error_factor: float = 3.0
+    """The static points that set that range include the tracks flagged as moving whose point triangulated with the
+    calibrated cameras lies in front of every view that sees it with an RMS reprojection error of at most this many
+    times the flagging threshold (residual_sigmas, min_residual_px) and that are seen at least range_track_min_views
+    times: such a track is consistent with a static point at that depth (a near structure with few tracks before
+    a far background: its tracks miss the far points' tight threshold by a fraction of a pixel), while a moving
+    object's track seldom triangulates that well (0: the unflagged static points alone)."""
+    range_track_min_views: int = 3
+    """Fewest sightings of such a track (two views always triangulate)."""
     min_area_fraction: float = 0.002
     """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
     or have a median residual of 3x the threshold."""
@@ -131,6 +140,9 @@ class MaskEstimatorConfig:
             (_finite(self.gap_growth_cap) and self.gap_growth_cap >= 1, "gap_growth_cap", "must be >= 1"),
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,
              "max_inverse_depth_factor", "must be >= 1"),
+            (_finite(self.range_track_error_factor) and self.range_track_error_factor >= 0,
+             "range_track_error_factor", "must be >= 0 (0: off)"),
+            (self.range_track_min_views >= 2, "range_track_min_views", "must be >= 2"),
             (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",
              "must be in [0, 1]"),
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),

@@ -14,7 +14,7 @@ import numpy as np
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import intrinsics_matrix
 from sc4dgs_ns.masks.dense import densify_masks
-from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores
+from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores, triangulate_tracks
 
 if TYPE_CHECKING:
     from sc4dgs_ns.calib.solve import SolveResult
@@ -94,16 +94,36 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
     return moving, result, kept, stats
 
 
-def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
-                settings: MaskEstimatorConfig, progress=None) -> tuple[np.ndarray, dict]:
-    """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
-    tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`), and the dense stats."""
+def static_range_points(tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
+                        threshold_px: float, settings: MaskEstimatorConfig) -> tuple[np.ndarray, int]:
+    """The points [P, 3] (world) that set the static depth range of the dense stage, and how many of them are
+    flagged tracks: the calibration ``result``'s valid points of the tracks ``kept`` not flagged in ``moving`` [H],
+    and the flagged tracks consistent with a static point (:attr:`MaskEstimatorConfig.range_track_error_factor`;
+    ``threshold_px`` is the flagging threshold)."""
     static_points = result.points[result.point_valid & ~moving[kept]]  # [P, 3] world
+    if settings.range_track_error_factor <= 0 or not moving.any():
+        return static_points, 0
+    ids, num_tracks = tracks["point_ids"], int(tracks["num_points"])
+    points, err_tri, _ = triangulate_tracks(ids, tracks["points_2d"], num_tracks, result.w2c, result.focal_px,
+                                            result.cx, result.cy)
+    views = np.bincount(ids[ids >= 0], minlength=num_tracks)  # [H]
+    consistent = (moving & (views >= settings.range_track_min_views)
+                  & (np.nan_to_num(err_tri, nan=np.inf) <= settings.range_track_error_factor * threshold_px))
+    return np.concatenate([static_points, points[consistent]]), int(consistent.sum())
+
+
+def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
+                settings: MaskEstimatorConfig, threshold_px: float, progress=None) -> tuple[np.ndarray, dict]:
+    """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
+    tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`, whose flagging threshold is
+    ``threshold_px``), and the dense stats."""
+    range_points, range_flagged = static_range_points(tracks, moving, result, kept, threshold_px, settings)
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
-    rho_max = max_inverse_depths(result.w2c, static_points, settings.max_inverse_depth_factor)
+    rho_max = max_inverse_depths(result.w2c, range_points, settings.max_inverse_depth_factor)
     moving_xy = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
                  for i in range(len(rgb))]
-    return densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress)
+    masks, stats = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress)
+    return masks, dict(stats, range_flagged_tracks=range_flagged)
 
 
 def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
@@ -121,16 +141,17 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
     tracks = tracks_dict(extract_structural_points(unmasked, config.spe, progress=progress))
     timings["spe"] = time.perf_counter() - tic
     moving, result, kept, stats = flag_moving_tracks(tracks, config, timings)
+    threshold_px = stats["rounds"][-1]["threshold_px"]
     tic = time.perf_counter()
     if progress:
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
             task = bar.add_task("motion masks (optical flow)", total=len(frames))
-            masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings,
+            masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px,
                                              progress=lambda: bar.advance(task))
     else:
-        masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings)
+        masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px)
     timings["dense"] = time.perf_counter() - tic
     stats.update(dense_stats, moving_tracks=int(moving.sum()), timings_s=timings)
     return EstimatedMasks(masks=masks, moving_tracks=moving, stats=stats)

@@ -81,21 +81,26 @@ def epipolar_scores(point_ids: np.ndarray, points_2d: np.ndarray, num_points: in
     return np.array([np.median(r) if r else np.nan for r in residuals])
 
 
-def reprojection_scores(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
-                        focal_px: float, cx: float, cy: float) -> np.ndarray:
-    """RMS reprojection error [H] (pixels) of every track under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the
-    pinhole (focal_px, cx, cy): the smaller of a point triangulated from all its sightings (in front of every view)
-    and the best point at infinity; NaN for a track seen once."""
+def triangulate_tracks(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
+                       focal_px: float, cx: float, cy: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every track triangulated from all its sightings under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the pinhole
+    (focal_px, cx, cy): (points [H, 3] world, NaN for a track seen once; their RMS reprojection error [H] (pixels,
+    inf where the point is behind a view that sees it, NaN for a track seen once); the RMS error [H] of the best
+    point at infinity (pixels, NaN for a track seen once)).
+
+    Args:
+        point_ids: [N, tau] track id per slot (-1 = empty). points_2d: [N, tau, 2] pixels.
+    """
     frame, slot = np.nonzero(point_ids >= 0)
     pid = point_ids[frame, slot]
     order = np.argsort(pid, kind="stable")
     frame, pid, uv = frame[order], pid[order], points_2d[frame[order], slot[order]].astype(np.float64)
     counts = np.bincount(pid, minlength=num_points)
     views = int(counts.max()) if len(counts) else 0
-    out = np.full(num_points, np.nan)
+    points, err_tri, err_far = np.full((num_points, 3), np.nan), np.full(num_points, np.nan), np.full(num_points, np.nan)
     ids = np.flatnonzero(counts >= 2)
     if views < 2 or len(ids) == 0:
-        return out
+        return points, err_tri, err_far
     start = np.concatenate([[0], np.cumsum(counts)])[:-1]
     k = np.arange(len(pid)) - start[pid]  # [M] view slot within its track
     rays = np.zeros((num_points, views, 2))
@@ -106,15 +111,24 @@ def reprojection_scores(point_ids: np.ndarray, points_2d: np.ndarray, num_points
     R, t = w2c[frames, :3, :3], w2c[frames, :3, 3]  # [P, V, 3, 3], [P, V, 3]
     X = triangulate(rays, R, t, vis)  # [P, 3]
     cam = np.einsum("pvij,pj->pvi", R, X) + t  # [P, V, 3]
-    in_front = np.where(vis, cam[..., 2] > 0, True).all(1) & np.isfinite(X).all(1)
-    err_tri = _rms_px(cam, rays, vis, focal_px)
+    finite = np.isfinite(X).all(1)
+    points[ids] = X
+    err_tri[ids] = np.where(finite, _rms_px(cam, rays, vis, focal_px), np.inf)
     bearings = np.concatenate([rays, np.ones_like(rays[..., :1])], -1)
     bearings /= np.linalg.norm(bearings, axis=-1, keepdims=True)
     direction = np.einsum("pvji,pvj->pi", R, bearings * vis[..., None])  # [P, 3] mean world direction
     direction /= np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
-    err_far = _rms_px(np.einsum("pvij,pj->pvi", R, direction), rays, vis, focal_px)
-    out[ids] = np.minimum(np.where(in_front, err_tri, np.inf), err_far)
-    return out
+    err_far[ids] = _rms_px(np.einsum("pvij,pj->pvi", R, direction), rays, vis, focal_px)
+    return points, err_tri, err_far
+
+
+def reprojection_scores(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
+                        focal_px: float, cx: float, cy: float) -> np.ndarray:
+    """RMS reprojection error [H] (pixels) of every track under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the
+    pinhole (focal_px, cx, cy): the smaller of a point triangulated from all its sightings (in front of every view)
+    and the best point at infinity (:func:`triangulate_tracks`); NaN for a track seen once."""
+    _, err_tri, err_far = triangulate_tracks(point_ids, points_2d, num_points, w2c, focal_px, cx, cy)
+    return np.fmin(err_tri, err_far)
 
 
 def _rms_px(cam: np.ndarray, rays: np.ndarray, vis: np.ndarray, focal_px: float) -> np.ndarray:

@@ -178,7 +178,6 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     small = width < config.small_frame_width_px
     tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
-    rng = np.random.default_rng(config.seed)  # the draw order of unmasked frames (no mask to be stable against)
     moving = None
     if frames.masks is not None:
         moving = np.stack([dilate_mask(m, config.mask_dilation_px) for m in frames.masks])  # [N, H, W]
@@ -218,7 +217,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
         candidates = structural_candidates(frames.rgb[i], mask_i, config.canny_low, config.canny_high,
                                            config.maxfilter_window, config.border_px)
         existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
-        priority = rng if mask_i is None else pixel_priorities(config.seed, i, width, height)
+        priority = pixel_priorities(config.seed, i, width, height)
         wanted = need * config.candidate_pool_factor
         pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, priority)
         if len(pool) < wanted and config.canny_adaptive_quantile < 1:  # fill up with the frame's fainter edges

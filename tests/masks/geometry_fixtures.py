@@ -52,3 +52,51 @@ def tracks(num_frames: int = 12, num_static: int = 80, num_far: int = 20, num_mo
     ids = np.broadcast_to(np.arange(num), (num_frames, num)).astype(np.int32).copy()
     moving = np.arange(num) >= num_static + num_far
     return ids, uv.astype(np.float32), moving, w2c
+
+
+def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_px: float = 80.0,
+                 background_depth: float = 40.0, near_depth: float = 3.0, mover_depth: float = 4.0,
+                 mover_step: float = 0.1, seed: int = 0) -> dict:
+    """A camera translating sideways (x) before three textured fronto-parallel rectangles, ray cast: a background
+    wall at ``background_depth``, a near static slab at ``near_depth`` (left of centre) and a square at
+    ``mover_depth`` (right of centre) that moves down by ``mover_step`` per frame, across the horizontal epipolar
+    lines. Returns rgb [N, H, W, 3] uint8, w2c [N, 4, 4], K [3, 3], and per frame the boolean masks of the slab
+    and of the mover [N, H, W] (where each is the nearest surface), with the rectangles' world boxes."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (512, 512)).astype(np.float32), (0, 0), 1.2)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    K = intrinsics_matrix(focal_px, focal_px, width / 2, height / 2)
+    centres = np.stack([np.linspace(-0.3, 0.3, num_frames), np.zeros(num_frames), np.zeros(num_frames)], 1)
+    w2c = make_w2c(np.broadcast_to(np.eye(3), (num_frames, 3, 3)).copy(), -centres)
+    slab = (np.array([-0.9, -0.6]), np.array([-0.1, 0.6]))  # x, y extent at near_depth
+    uv = np.stack(np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5), -1)  # [H, W, 2]
+    rays = (uv - K[:2, 2]) / focal_px  # [H, W, 2] x/z, y/z
+    rgb, slab_masks, mover_masks = [], [], []
+    for i, c in enumerate(centres):
+        mover = (np.array([0.2, -1.2 + mover_step * i]), np.array([1.2, -0.2 + mover_step * i]))
+        value = np.zeros((height, width), np.float32)
+        depth = np.full((height, width), np.inf)
+        masks = {}
+        for name, z, box, offset in (("background", background_depth, None, 0.0), ("slab", near_depth, slab, 150.0),
+                                     ("mover", mover_depth, mover, 300.0)):
+            xy = c[:2] + rays * z  # [H, W, 2] world x, y where the ray meets the plane z
+            if box is None:
+                hit = np.ones((height, width), bool)
+            else:
+                hit = ((xy >= box[0]) & (xy <= box[1])).all(-1)
+                xy = xy - box[0]  # the texture moves with the rectangle
+            hit &= z < depth
+            tex_xy = (xy * focal_px / (z if box is None else near_depth) + offset + 100.0).astype(np.float32)
+            sampled = cv2.remap(texture, tex_xy[..., 0], tex_xy[..., 1], cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REFLECT)
+            value = np.where(hit, sampled, value)
+            depth = np.where(hit, z, depth)
+            masks[name] = hit
+        slab_masks.append(masks["slab"] & ~masks["mover"])
+        mover_masks.append(masks["mover"])
+        rgb.append(np.repeat(np.clip(value, 0, 255).astype(np.uint8)[..., None], 3, -1))
+    return {"rgb": np.stack(rgb), "w2c": w2c, "K": K, "slab_masks": np.stack(slab_masks),
+            "mover_masks": np.stack(mover_masks), "slab": slab, "near_depth": near_depth,
+            "background_depth": background_depth, "centres": centres}
