@@ -60,8 +60,9 @@ def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_
     """A camera translating sideways (x) before three textured fronto-parallel rectangles, ray cast: a background
     wall at ``background_depth``, a near static slab at ``near_depth`` (left of centre) and a square at
     ``mover_depth`` (right of centre) that moves down by ``mover_step`` per frame, across the horizontal epipolar
-    lines. Returns rgb [N, H, W, 3] uint8, w2c [N, 4, 4], K [3, 3], and per frame the boolean masks of the slab
-    and of the mover [N, H, W] (where each is the nearest surface), with the rectangles' world boxes."""
+    lines. Returns a dict: rgb [N, H, W, 3] uint8, w2c [N, 4, 4], K [3, 3], the boolean masks [N, H, W] of the
+    slab and of the mover (where each is the nearest surface), the slab's (x, y) box, the depths, and the mover's
+    world shift per frame [N, 3]."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -99,4 +100,5 @@ def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_
         rgb.append(np.repeat(np.clip(value, 0, 255).astype(np.uint8)[..., None], 3, -1))
     return {"rgb": np.stack(rgb), "w2c": w2c, "K": K, "slab_masks": np.stack(slab_masks),
             "mover_masks": np.stack(mover_masks), "slab": slab, "near_depth": near_depth,
-            "background_depth": background_depth, "centres": centres}
+            "background_depth": background_depth, "mover_depth": mover_depth,
+            "mover_shift": np.arange(num_frames)[:, None] * np.array([0.0, mover_step, 0.0])}

@@ -9,11 +9,14 @@ import shutil
 import numpy as np
 import pytest
 
+from geometry_fixtures import planes_video
 from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
 from sc4dgs_ns.calib.pipeline import calibrate_scene
+from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.frames import load_frames
-from sc4dgs_ns.masks.estimate import drop_tracks, estimate_masks
+from sc4dgs_ns.masks.config import MaskEstimatorConfig
+from sc4dgs_ns.masks.estimate import dense_masks, drop_tracks, estimate_masks, static_range_points
 from sc4dgs_ns.masks.output import mask_iou
 from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene
@@ -59,6 +62,49 @@ def test_a_static_scene_gets_no_masks(tmp_path):
                          seed=SEED)
     frames = load_frames(generate_scene(config, tmp_path / "scene", show_progress=False), cache_dir=tmp_path / "o")
     assert estimate_masks(frames, CalibrationConfig()).masks.mean() < 0.005
+
+
+def _planes_tracks(video: dict, num_far: int = 120, num_slab: int = 6, num_mover: int = 6, seed: int = 1):
+    """Tracks of :func:`planes_video` seen in every frame (far wall points, then the slab's, then the mover's), the
+    flags the flagging stage would give them (the slab's and the mover's flagged, as a near structure's few tracks
+    are before a far background) and a calibration of the far points with the true cameras."""
+    rng = np.random.default_rng(seed)
+    n, K = len(video["w2c"]), video["K"]
+    far = np.concatenate([rng.uniform(-8, 8, (num_far, 2)), np.full((num_far, 1), video["background_depth"])], 1)
+    slab = np.concatenate([rng.uniform(*video["slab"], (num_slab, 2)), np.full((num_slab, 1), video["near_depth"])], 1)
+    mover = np.concatenate([rng.uniform([0.3, -1.1], [1.1, -0.3], (num_mover, 2)),
+                            np.full((num_mover, 1), video["mover_depth"])], 1)
+    X = np.concatenate([np.broadcast_to(np.concatenate([far, slab]), (n, num_far + num_slab, 3)),
+                        mover[None] + video["mover_shift"][:, None]], 1)  # [N, P, 3] world
+    cam = np.einsum("nij,npj->npi", video["w2c"][:, :3, :3], X) + video["w2c"][:, None, :3, 3]
+    uv = (cam[..., :2] / cam[..., 2:] * K[0, 0] + K[:2, 2]).astype(np.float32)  # [N, P, 2]
+    num = X.shape[1]
+    tracks = {"point_ids": np.broadcast_to(np.arange(num), (n, num)).astype(np.int32).copy(), "points_2d": uv,
+              "num_points": num}
+    moving = np.arange(num) >= num_far
+    result = SolveResult(w2c=video["w2c"], focal_px=K[0, 0], k1=0.0, cx=K[0, 2], cy=K[1, 2], points=far,
+                         point_valid=np.ones(num_far, bool), obs_error_px=np.zeros(0), obs_inlier=np.zeros(0, bool),
+                         motion="translating", message="", timings_s={})
+    return tracks, moving, result, np.arange(num_far)
+
+
+def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
+    """A near slab before a far wall, all of whose tracks are flagged: the static depth range of the unflagged
+    points alone ends far behind it and the dense stage marks it all as moving; its tracks triangulate
+    consistently, so they extend the range (the mover's do not) and the slab stays static, while the square
+    moving across the epipolar lines is still found."""
+    video = planes_video()
+    tracks, moving, result, kept = _planes_tracks(video)
+    _, counted = static_range_points(tracks, moving, result, kept, 0.5, MaskEstimatorConfig())
+    assert counted == 6  # the slab's tracks, none of the mover's
+    slab, mover = video["slab_masks"], video["mover_masks"]
+    old, _ = dense_masks(video["rgb"], tracks, moving, result, kept,
+                         MaskEstimatorConfig(range_track_error_factor=0.0), 0.5)
+    assert (old & slab).sum() > 0.9 * slab.sum()  # measured 0.97-0.98 over fixture seeds 0-3
+    new, stats = dense_masks(video["rgb"], tracks, moving, result, kept, MaskEstimatorConfig(), 0.5)
+    assert stats["range_flagged_tracks"] == 6
+    assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0-0.0001
+    assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.68-0.80
 
 
 SLACK = {"focal": 0.005, "ate": 0.0025, "rotation_deg": 0.15}

@@ -34,6 +34,8 @@ def test_defaults_validate():
     ("carry_gap_frames", 0, "--config.masks-estimator.carry-gap-frames"),
     ("gap_growth_cap", 0.5, "--config.masks-estimator.gap-growth-cap"),
     ("gap_growth_cap", float("nan"), "--config.masks-estimator.gap-growth-cap"),
+    ("range_track_error_factor", -1.0, "--config.masks-estimator.range-track-error-factor"),
+    ("range_track_min_views", 1, "--config.masks-estimator.range-track-min-views"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
