@@ -20,10 +20,10 @@ COLMAP_DIR = "sparse/0"
 PLY_FILE = "structural_points.ply"
 POINTS_FILE = "structural_points.npz"
 TRAJECTORY_FILE = "trajectory.png"
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 """Part of the cache key: raised when the same inputs and settings give other results (3: SPE draws masked frames
 in a mask-independent order; GrabCut starts from a reset RNG; a held mask region is judged by its reliable surround
-only)."""
+only; 4: unmasked frames too, and the motion masks' static depth range counts the consistent flagged tracks)."""
 LOSSES = ("huber", "cauchy", "l2")
 
 
