@@ -86,8 +86,10 @@ class MaskEstimatorConfig:
     times: such a track is consistent with a static point at that depth (a near structure with few tracks before
     a far background: its tracks miss the far points' tight threshold by a fraction of a pixel), while a moving
     object's track seldom triangulates that well (0: the unflagged static points alone)."""
-    range_track_min_views: int = 3
-    """Fewest sightings of such a track (two views always triangulate)."""
+    range_track_min_views: int = 8
+    """Fewest sightings of such a track: a short track of a moving object fits some static point about as well as
+    a static one does (on 13 tuning scenes of seeds 0-7, 3 views admitted 79 flagged tracks, 28 of them on the moving
+    object; 8 views admitted 16, 2 of them on the object, and kept the near structure of s7 distant)."""
     min_area_fraction: float = 0.002
     """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
     or have a median residual of 3x the threshold."""
