@@ -23,7 +23,7 @@ TRAJECTORY_FILE = "trajectory.png"
 CACHE_VERSION = 4
 """Part of the cache key: raised when the same inputs and settings give other results (3: SPE draws masked frames
 in a mask-independent order; GrabCut starts from a reset RNG; a held mask region is judged by its reliable surround
-only; 4: unmasked frames too, and the motion masks' static depth range counts the consistent flagged tracks)."""
+only; 4: the motion masks' static depth range counts the flagged tracks that triangulate consistently)."""
 LOSSES = ("huber", "cauchy", "l2")
 
 

@@ -3,8 +3,8 @@
 Frames are visited in order. A frame on which fewer than ``num`` (``reseed_threshold``) credited points survive first
 looks again for the points lost in the last frames (``reidentify``, :mod:`sc4dgs_ns.spe.reidentify`: a point found
 again keeps its id and is tracked on from there), then gets new ones: its candidates (Canny edges ∩ local maxima of
-the summed RGB gradient magnitude, minus the dilated motion mask) are drawn in a seeded random order of pixels that
-does not depend on the mask (:func:`pixel_priorities`), spaced by ``min_distance_px`` (a
+the summed RGB gradient magnitude, minus the dilated motion mask) are drawn in a seeded random order (with masks,
+an order of pixels that does not depend on the mask, :func:`pixel_priorities`), spaced by ``min_distance_px`` (a
 faint frame fills up with the candidates of Canny thresholds relative to its contrast, ``canny_adaptive_quantile``,
 then, on a frame narrower than ``small_frame_width_px``, with Shi-Tomasi corners, ``corner_fill_quality``), kept only
 if they survive into the next frame, and given new indices ``H .. H + k - 1`` into the shared 3D points
@@ -94,22 +94,26 @@ class StructuralPoints:
 
 
 def pixel_priorities(seed: int, frame: int, width: int, height: int) -> np.ndarray:
-    """``[H, W]`` float64 in [0, 1): the random order in which a frame's candidates are drawn, one value per pixel
-    seeded by ``seed`` and the ``frame`` index. The order does not depend on the mask, so a slightly different
-    motion mask (or none) only removes the candidates it covers and leaves the other picks as they were (a
-    permutation of the candidate list reshuffles every pick of the frame and of the frames after it: a 2 px wider
-    mask moved a calibration's focal by 5 %)."""
+    """``[H, W]`` float64 in [0, 1): the random order in which a masked frame's candidates are drawn, one value per
+    pixel seeded by ``seed`` and the ``frame`` index. The order does not depend on the mask, so a slightly different
+    motion mask only removes the candidates it covers and leaves the other picks as they were (a permutation of the
+    candidate list reshuffles every pick of the frame and of the frames after it: a 2 px wider mask moved a
+    calibration's focal by 5 %)."""
     return np.random.default_rng((seed, frame)).random((height, width))
 
 
 def spaced_random_subset(candidates: np.ndarray, existing: np.ndarray, count: int, min_distance: float,
-                         priority: np.ndarray) -> np.ndarray:
+                         priority: np.ndarray | np.random.Generator) -> np.ndarray:
     """Up to ``count`` rows of ``candidates`` ``[M, 2]`` (pixel centres), each at least ``min_distance`` from the
-    ``existing`` points ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``, tried in the order of their
-    pixels' ``priority`` ``[H, W]`` (:func:`pixel_priorities`, lowest first)."""
-    cols = np.clip(np.floor(candidates[:, 0]).astype(np.int64), 0, priority.shape[1] - 1)  # pixel j: [j, j + 1)
-    rows = np.clip(np.floor(candidates[:, 1]).astype(np.int64), 0, priority.shape[0] - 1)
-    order = np.argsort(priority[rows, cols], kind="stable")
+    ``existing`` points ``[E, 2]`` and from the rows picked before it -> ``[K, 2]``, tried in the order of
+    ``priority``: the ``[H, W]`` values of :func:`pixel_priorities` (lowest first) or a generator drawing a
+    permutation of the list."""
+    if isinstance(priority, np.random.Generator):
+        order = priority.permutation(len(candidates))
+    else:
+        cols = np.clip(np.floor(candidates[:, 0]).astype(np.int64), 0, priority.shape[1] - 1)  # pixel j: [j, j + 1)
+        rows = np.clip(np.floor(candidates[:, 1]).astype(np.int64), 0, priority.shape[0] - 1)
+        order = np.argsort(priority[rows, cols], kind="stable")
     if min_distance <= 0:
         return candidates[order[:count]]
     cell = min_distance  # grid of occupied cells: only the 3 x 3 neighbourhood needs checking
@@ -174,6 +178,9 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     small = width < config.small_frame_width_px
     tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
+    # Unmasked frames (the motion-mask estimator's own SPE among them) keep a permutation of the candidate list: the
+    # per-pixel order there cost mask IoU on fresh seeds (bench/RESULTS.md, issue 10, the static depth range).
+    rng = np.random.default_rng(config.seed)
     moving = None
     if frames.masks is not None:
         moving = np.stack([dilate_mask(m, config.mask_dilation_px) for m in frames.masks])  # [N, H, W]
@@ -213,7 +220,7 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
         candidates = structural_candidates(frames.rgb[i], mask_i, config.canny_low, config.canny_high,
                                            config.maxfilter_window, config.border_px)
         existing = np.concatenate(frame_xy[i]) if frame_xy[i] else np.zeros((0, 2), np.float32)
-        priority = pixel_priorities(config.seed, i, width, height)
+        priority = rng if mask_i is None else pixel_priorities(config.seed, i, width, height)
         wanted = need * config.candidate_pool_factor
         pool = spaced_random_subset(candidates, existing, wanted, config.min_distance_px, priority)
         if len(pool) < wanted and config.canny_adaptive_quantile < 1:  # fill up with the frame's fainter edges

@@ -32,7 +32,7 @@ def _scene(tmp_path_factory, preset: str, layout: str):
 
 
 @pytest.mark.parametrize("preset, layout, measured", [
-    ("orbit", "room", 0.990), ("rotate", "room", 0.966), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.986),
+    ("orbit", "room", 0.992), ("rotate", "room", 0.949), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.986),
     ("orbit", "distant", 0.969),
 ])
 def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):
