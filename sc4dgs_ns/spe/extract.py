@@ -178,7 +178,9 @@ def extract_structural_points(frames: Frames, config: SpeConfig, tracker: Option
     small = width < config.small_frame_width_px
     tracker = tracker if tracker is not None else make_tracker(config)
     tau, num = point_budget(config, width, height)
-    rng = np.random.default_rng(config.seed)  # the draw order of unmasked frames (no mask to be stable against)
+    # Unmasked frames (the motion-mask estimator's own SPE among them) keep a permutation of the candidate list: the
+    # per-pixel order there cost mask IoU on fresh seeds (bench/RESULTS.md, issue 10, the static depth range).
+    rng = np.random.default_rng(config.seed)
     moving = None
     if frames.masks is not None:
         moving = np.stack([dilate_mask(m, config.mask_dilation_px) for m in frames.masks])  # [N, H, W]
