@@ -43,12 +43,22 @@ def transfer_px(H: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(ah[:, :2] / np.where(np.abs(ah[:, 2:]) < 1e-12, 1e-12, ah[:, 2:]) - b, axis=1)
 
 
+def _model_or_none(estimator, *args, **kwargs) -> np.ndarray | None:
+    """The model an OpenCV robust estimator (``findFundamentalMat``, ``findHomography``) returns, or None where it
+    finds none: OpenCV 4.10's USAC also fails an internal assertion on some degenerate point sets (seen on a
+    synthetic crossing-object scene, s26 orbit room cross) instead of returning no model."""
+    try:
+        return estimator(*args, **kwargs)[0]
+    except cv2.error:
+        return None
+
+
 def pair_residuals(a: np.ndarray, b: np.ndarray, inlier_px: float = 1.0) -> np.ndarray:
     """Residual [M] (pixels) of each match ``a`` -> ``b`` [M, 2] to the two-view geometry of the pair: the
     homography's transfer error where the homography keeps at least 95 % of the fundamental matrix's inliers, else
     the Sampson distance (NaN when neither can be fitted)."""
-    F, _ = cv2.findFundamentalMat(a, b, cv2.USAC_MAGSAC, inlier_px, 0.999, 2000)
-    H, _ = cv2.findHomography(a, b, cv2.USAC_MAGSAC, 2 * inlier_px, maxIters=2000, confidence=0.999)
+    F = _model_or_none(cv2.findFundamentalMat, a, b, cv2.USAC_MAGSAC, inlier_px, 0.999, 2000)
+    H = _model_or_none(cv2.findHomography, a, b, cv2.USAC_MAGSAC, 2 * inlier_px, maxIters=2000, confidence=0.999)
     r_h = transfer_px(H, a, b) if H is not None else None
     r_f = sampson_px(F[:3], a, b) if F is not None and F.shape[0] >= 3 else None
     if r_h is None and r_f is None:

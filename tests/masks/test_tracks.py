@@ -47,3 +47,22 @@ def test_two_view_residuals_are_zero_on_their_model():
     F = np.array([[0.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # sideways translation: horizontal epipolar lines
     assert sampson_px(F, a, a + [5.0, 0.0]).max() < 1e-9
     assert np.allclose(sampson_px(F, a, a + [0.0, 3.0]), 3.0 / np.sqrt(2))  # split between the two views
+
+
+
+def test_epipolar_scores_survive_an_opencv_estimator_that_fails_an_assertion(monkeypatch):
+    """OpenCV's USAC fundamental-matrix fit can fail an internal assertion on a degenerate pair instead of returning
+    no model (s26 orbit room cross): the pair then falls back to the homography, and nothing is raised."""
+    import cv2
+
+    from sc4dgs_ns.masks import tracks as module
+
+    ids, uv, _, _ = tracks(translate=True)
+
+    def failing(*args, **kwargs):
+        raise cv2.error("OpenCV(4.10.0) estimator.cpp:353: error: (-215:Assertion failed) !model.empty()")
+
+    monkeypatch.setattr(module.cv2, "findFundamentalMat", failing)
+    assert np.isfinite(epipolar_scores(ids, uv, ids.shape[1], gap=3)).mean() > 0.9
+    monkeypatch.setattr(module.cv2, "findHomography", failing)
+    assert np.isnan(epipolar_scores(ids, uv, ids.shape[1], gap=3)).all()
