@@ -19,6 +19,7 @@ mark them or their residual stays above a weak level (:func:`hold_masks`) (:func
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -73,7 +74,7 @@ class FlowCache:
     [H, W], as :func:`pair_flow`) and kept up to ``max_bytes``: beyond it the least recently used pair is dropped
     and computed again when asked for (the same arrays: the flow is deterministic). Callers must not modify them."""
 
-    def __init__(self, compute, max_bytes: float):
+    def __init__(self, compute: Callable[[int, int], tuple[np.ndarray, np.ndarray]], max_bytes: float):
         self._compute, self._max_bytes = compute, max_bytes
         self._pairs: OrderedDict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._bytes = 0
