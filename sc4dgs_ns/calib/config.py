@@ -20,8 +20,9 @@ COLMAP_DIR = "sparse/0"
 PLY_FILE = "structural_points.ply"
 POINTS_FILE = "structural_points.npz"
 TRAJECTORY_FILE = "trajectory.png"
-CACHE_VERSION = 5
-"""Part of the cache key: raised when the same inputs and settings give other results (5: the motion masks' static
+CACHE_VERSION = 6
+"""Part of the cache key: raised when the same inputs and settings give other results (6: a near tie between two fits
+of one camera model goes to the one with the larger inlier share; 5: the motion masks' static
 depth range counts the flagged tracks that triangulate consistently; 4: a near tie between camera models goes to the
 simpler one; 3: SPE draws masked frames in a mask-independent order; GrabCut starts from a reset RNG; a held mask
 region is judged by its reliable surround only)."""
@@ -92,7 +93,8 @@ class SolverConfig:
     could be explaining it."""
     close_score_fraction: float = 0.02
     """Two models whose scores differ by less than this fraction of the best score are a near tie: the simpler one
-    (static, then rotation, then translating) is kept and a warning says so."""
+    (static, then rotation, then translating) is kept and a warning says so; between two fits of one model, the one
+    with the larger inlier share."""
     min_inlier_share: float = 0.5
     """Warn when the chosen model keeps fewer than this fraction of the observations."""
     min_frame_inliers: int = 6

@@ -385,13 +385,22 @@ def near_best(fits: list[ModelFit], tie_fraction: float) -> list[ModelFit]:
     return [f for f in fits if f.score - lowest <= tie_fraction * abs(lowest)]
 
 
+def tie_order(fit: ModelFit) -> tuple:
+    """Preference among near-tied fits (lower first): the simpler model (:data:`MODEL_ORDER`), then, between fits
+    of one model, the one that explains the larger share of the observations, then the lower score. Two fits of one
+    model that tie while one keeps many fewer observations differ in what they call outliers, not in how well they
+    fit: the score caps every observation beyond ``outlier_sigmas`` noise sigmas, so discarding a tenth of the
+    points as outliers can cost no more than fitting them a little worse."""
+    return MODEL_ORDER.index(fit.name), -float(fit.inlier.mean()), fit.score
+
+
 def choose_fit(fits: list[ModelFit], tie_fraction: float) -> ModelFit:
-    """The scored fit with the lowest score, unless a simpler model (:data:`MODEL_ORDER`) scores within
-    ``tie_fraction`` of the best score: a near tie goes to the simpler model (its best-scoring fit). Near ties
-    between rotation and translating come from weak parallax (a pan over a distant or planar scene, a few residual
-    moving tracks), where the translating fit is poorly conditioned and the rotation model's adjustment still frees
-    regularised translations."""
-    return min(near_best(fits, tie_fraction), key=lambda f: (MODEL_ORDER.index(f.name), f.score))
+    """The scored fit with the lowest score, unless other fits score within ``tie_fraction`` of the best score: a
+    near tie goes to the first of them in :func:`tie_order` (the simpler model, then the larger inlier share). Near
+    ties between rotation and translating come from weak parallax (a pan over a distant or planar scene, a few
+    residual moving tracks), where the translating fit is poorly conditioned and the rotation model's adjustment
+    still frees regularised translations."""
+    return min(near_best(fits, tie_fraction), key=tie_order)
 
 
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
@@ -445,8 +454,8 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     var = score_fits(fits, config.outlier_sigmas)
     eligible = _eligible(fits, var, config, obs)
     screened = [f for f in near_best(eligible, config.close_score_fraction) if f.name == "translating"]
-    if screened:  # the best screened translating fit, completed, then judged again
-        top = min(screened, key=lambda f: f.score)
+    if screened:  # the preferred near-best screened translating fit, completed, then judged again
+        top = min(screened, key=tie_order)
         tic = time.perf_counter()
         refined = _fit_translating(top.rec, top.valid, obs, config, top.init, top.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
@@ -461,7 +470,8 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     ranked = sorted(per_model.values(), key=lambda f: f.score)
     choice = ", ".join(f"{f.name} {f.score:.0f}" for f in ranked)
     rule = "forced" if config.motion != "auto" else (
-        f"lowest score wins, the simpler model within {config.close_score_fraction:.0%}")
+        f"lowest score wins; within {config.close_score_fraction:.0%}, the simpler model, then the larger inlier "
+        "share")
     why = f"model selection ({rule}): {choice}"
     warning = ""
     if len(ranked) > 1 and ranked[1].score - ranked[0].score < config.close_score_fraction * abs(ranked[0].score):

@@ -29,6 +29,14 @@ class MaskEstimatorConfig:
     cannot see a motion along the epipolar lines, and a homography leaves a little parallax unexplained)."""
     calibration_rounds: int = 2
     """Calibrate on the confident-static tracks, flag the tracks the cameras do not explain, repeat this often."""
+    confident_quantile: float = 0.5
+    """The first calibration is checked against one on the tracks whose two-view residual is at most this
+    quantile (the confident-static tracks; 0: no check)..."""
+    confident_error_ratio: float = 2.0
+    """... and replaced by it where it explains those tracks this many times worse (median reprojection error):
+    the less confident tracks then bend the cameras, as a moving object does before a plane, whose homography
+    leaves the two-view screening nothing to flag (measured: 0.89-1.38 on scenes the first calibration gets right,
+    4.8 and 6.4 where it does not)."""
     residual_sigmas: float = 5.0
     """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
     sigmas of the static tracks' errors is moving."""
@@ -138,6 +146,10 @@ class MaskEstimatorConfig:
         checks = [
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
+            (_finite(self.confident_quantile) and 0 <= self.confident_quantile < 1, "confident_quantile",
+             "must be in [0, 1) (0: off)"),
+            (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",
+             "must be >= 1"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),

@@ -53,15 +53,59 @@ def max_inverse_depths(w2c: np.ndarray, points: np.ndarray, factor: float) -> np
     return out
 
 
-def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | None = None
-                       ) -> tuple[np.ndarray, SolveResult, np.ndarray, dict]:
-    """The tracks (arrays of tracks.npz, ``H`` of them) that move independently of the camera: two-view screening,
-    then ``calibration_rounds`` calibrations on the others. Returns (moving [H] bool, the last calibration, the
-    ids of the tracks it used [H'] (its point i is track ``kept[i]``), stats); ``timings`` gets the seconds."""
+def _calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
+                       ) -> tuple[SolveResult, np.ndarray, np.ndarray]:
+    """Calibrate ``tracks`` (``H`` of them) without the tracks ``drop`` [H] bool (default solver). Returns (the
+    result, the ids of the tracks it used [H'], the reprojection score of every track [H])."""
     from dataclasses import replace
 
     from sc4dgs_ns.calib.pipeline import solve_tracks
 
+    static_tracks, kept = drop_tracks(tracks, drop)
+    try:
+        result, _ = solve_tracks(static_tracks, replace(config, mode="default"), source="motion-mask estimation")
+    except InputError as exc:
+        raise InputError(f"{exc} [after removing {int(drop.sum())} tracks flagged as moving by the motion-mask "
+                         "estimation; give masks/ or pass --config.masks none]") from None
+    errors = reprojection_scores(tracks["point_ids"], tracks["points_2d"], int(tracks["num_points"]), result.w2c,
+                                 result.focal_px, result.cx, result.cy)
+    return result, kept, errors
+
+
+def check_with_confident_tracks(tracks: dict, moving: np.ndarray, two_view: np.ndarray, first: tuple,
+                                config: CalibrationConfig) -> tuple[tuple, dict]:
+    """The first calibration ``first`` (:func:`_calibrate_without` of the tracks not ``moving`` [H]), or the one on
+    the confident-static tracks alone (two-view residual ``two_view`` [H] at most
+    :attr:`MaskEstimatorConfig.confident_quantile` of the unflagged tracks') where ``first`` explains those
+    tracks :attr:`MaskEstimatorConfig.confident_error_ratio` times worse than it: the other tracks then bend the
+    cameras (a moving object before a plane, which the two-view screening cannot flag). Returns (the calibration
+    to go on with, stats)."""
+    settings = config.masks_estimator
+    pool = ~moving & np.isfinite(two_view)
+    if settings.confident_quantile <= 0 or not pool.any():
+        return first, {}
+    confident = pool & (two_view <= np.quantile(two_view[pool], settings.confident_quantile))
+    try:
+        second = _calibrate_without(tracks, ~confident, config)
+    except InputError:  # too few confident tracks to calibrate on: nothing to check against
+        return first, {"confident_tracks": int(confident.sum()), "confident_calibration": "failed"}
+    used = np.zeros(len(moving), bool)
+    used[second[1][second[0].point_valid]] = True
+    both = used & np.isfinite(first[2]) & np.isfinite(second[2])
+    if not both.any():
+        return first, {"confident_tracks": int(confident.sum()), "confident_calibration": "no common tracks"}
+    ratio = float(np.median(first[2][both]) / max(float(np.median(second[2][both])), 1e-12))
+    replaced = ratio > settings.confident_error_ratio
+    return (second if replaced else first), {"confident_tracks": int(confident.sum()), "confident_error_ratio": ratio,
+                                             "confident_calibration": "used" if replaced else "agrees"}
+
+
+def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | None = None
+                       ) -> tuple[np.ndarray, SolveResult, np.ndarray, dict]:
+    """The tracks (arrays of tracks.npz, ``H`` of them) that move independently of the camera: two-view screening,
+    then ``calibration_rounds`` calibrations on the others, the first checked against the confident-static tracks
+    (:func:`check_with_confident_tracks`). Returns (moving [H] bool, the last calibration, the ids of the tracks it
+    used [H'] (its point i is track ``kept[i]``), stats); ``timings`` gets the seconds."""
     settings = config.masks_estimator
     timings = timings if timings is not None else {}
     tic = time.perf_counter()
@@ -71,26 +115,23 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
     stats = {"num_tracks": num_tracks, "epipolar_flagged": int(moving.sum()),
              "epipolar_threshold_px": epipolar_threshold, "rounds": []}
     timings["epipolar"] = time.perf_counter() - tic
-    solver_config = replace(config, mode="default")
-    for _ in range(settings.calibration_rounds):
-        tic = time.perf_counter()
-        static_tracks, kept = drop_tracks(tracks, moving)
-        try:
-            result, _ = solve_tracks(static_tracks, solver_config, source="motion-mask estimation")
-        except InputError as exc:
-            raise InputError(f"{exc} [after removing {int(moving.sum())} tracks flagged as moving by the motion-mask "
-                             "estimation; give masks/ or pass --config.masks none]") from None
-        errors = reprojection_scores(tracks["point_ids"], tracks["points_2d"], num_tracks, result.w2c,
-                                     result.focal_px, result.cx, result.cy)
+    tic = time.perf_counter()
+    calibration, check = check_with_confident_tracks(tracks, moving, scores,
+                                                     _calibrate_without(tracks, moving, config), config)
+    stats.update(check)
+    for round_index in range(settings.calibration_rounds):
+        result, kept, errors = calibration
         reference = np.zeros(num_tracks, bool)
         reference[kept[result.point_valid]] = True
         flagged, threshold = flag_outliers(errors, settings.residual_sigmas, settings.min_residual_px, reference)
         stats["rounds"].append({"flagged": int(flagged.sum()), "threshold_px": threshold,
                                 "motion": result.motion, "focal_px": result.focal_px})
-        timings["calibrate"] = timings.get("calibrate", 0.0) + time.perf_counter() - tic
         if np.array_equal(flagged, moving):
             break
         moving = flagged
+        if round_index + 1 < settings.calibration_rounds:
+            calibration = _calibrate_without(tracks, moving, config)
+    timings["calibrate"] = time.perf_counter() - tic
     return moving, result, kept, stats
 
 

@@ -113,6 +113,22 @@ def test_a_near_tie_goes_to_the_simpler_model():
     assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02).score == 9_990.0
 
 
+def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observations():
+    """s27 orbit distant without masks: an incremental translating fit that called 14 % of the observations
+    outliers beat, by 0.6 % of the score, one that kept 99.7 %, and the masks took the static scene for moving."""
+    from sc4dgs_ns.calib.solve import ModelFit, choose_fit
+
+    def fit(score, kept):
+        inlier = np.arange(1000) < kept
+        return ModelFit("translating", "", None, np.ones(1, bool), inlier, np.zeros(1000), 0.0, 1.0, 1.0, 1,
+                        score=score)
+
+    discarding, keeping = fit(18_047.0, 865), fit(18_238.0, 997)
+    assert choose_fit([discarding, keeping], 0.02) is keeping
+    assert choose_fit([discarding, keeping], 0.005) is discarding
+    assert choose_fit([discarding, keeping, fit(18_100.0, 997)], 0.02).score == 18_100.0
+
+
 @pytest.mark.parametrize("kind", ["orbit", "rotate"])
 def test_frames_with_few_points_are_registered_after_the_others(kind):
     """Frame 3 keeps 5 points (of its longest tracks) and frame 7 one: the clip is calibrated without them, frame 3 is then registered on
