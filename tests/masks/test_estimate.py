@@ -5,19 +5,22 @@ with the given masks."""
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from geometry_fixtures import planes_video
+from geometry_fixtures import FOCAL, HEIGHT, WIDTH, planes_video, tracks as geometry_tracks
 from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
 from sc4dgs_ns.calib.pipeline import calibrate_scene
 from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.frames import load_frames
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.estimate import dense_masks, drop_tracks, estimate_masks, static_range_points
+from sc4dgs_ns.masks.estimate import (_calibrate_without, check_with_confident_tracks, dense_masks, drop_tracks,
+                                      estimate_masks, static_range_points)
 from sc4dgs_ns.masks.output import mask_iou
+from sc4dgs_ns.masks.tracks import epipolar_scores, reprojection_scores
 from sc4dgs_ns.synth.config import SynthConfig
 from sc4dgs_ns.synth.generate import generate_scene
 from sc4dgs_ns.synth.ground_truth import load_ground_truth
@@ -105,6 +108,32 @@ def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
     assert stats["range_flagged_tracks"] == 6
     assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0-0.0001
     assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.68-0.80
+
+
+def test_a_first_calibration_bent_by_the_less_confident_tracks_is_replaced():
+    """s28 orbit facade: the moving sphere's tracks pass the two-view screening (a homography explains the wall)
+    and bend the first calibration to a focal of 133 px (192 px true); the one on the confident half explains
+    those tracks 4.8x better and replaces it. Here: cameras with a focal 15 % off stand for the bent calibration."""
+    ids, uv, moving, w2c = geometry_tracks(num_frames=12)
+    num = ids.shape[1]
+    track_arrays = {"point_ids": ids, "points_2d": uv, "num_points": num, "image_size": np.array([WIDTH, HEIGHT])}
+    two_view = epipolar_scores(ids, uv, num, 3)
+    config = CalibrationConfig()
+    unflagged = np.zeros(num, bool)
+    bent_result = SolveResult(w2c=w2c, focal_px=0.85 * FOCAL, k1=0.0, cx=WIDTH / 2, cy=HEIGHT / 2,
+                              points=np.zeros((num, 3)), point_valid=np.ones(num, bool), obs_error_px=np.zeros(0),
+                              obs_inlier=np.zeros(0, bool), motion="translating", message="", timings_s={})
+    bent = (bent_result, np.arange(num), reprojection_scores(ids, uv, num, w2c, 0.85 * FOCAL, WIDTH / 2, HEIGHT / 2))
+    chosen, stats = check_with_confident_tracks(track_arrays, unflagged, two_view, bent, config)
+    assert stats["confident_calibration"] == "used" and stats["confident_error_ratio"] > 2
+    assert chosen[0].focal_px == pytest.approx(FOCAL, rel=0.01)
+    assert not (chosen[1] >= num - moving.sum()).any()  # the confident half holds none of the moving tracks
+    good = _calibrate_without(track_arrays, moving, config)
+    chosen, stats = check_with_confident_tracks(track_arrays, unflagged, two_view, good, config)
+    assert stats["confident_calibration"] == "agrees" and chosen is good
+    _, stats = check_with_confident_tracks(track_arrays, unflagged, two_view, good,
+                                           replace(config, masks_estimator=MaskEstimatorConfig(confident_quantile=0)))
+    assert stats == {}
 
 
 SLACK = {"focal": 0.005, "ate": 0.0025, "rotation_deg": 0.15}
