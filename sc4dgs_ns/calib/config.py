@@ -94,8 +94,12 @@ class SolverConfig:
     could be explaining it."""
     close_score_fraction: float = 0.02
     """Two models whose scores differ by less than this fraction of the best score are a near tie: the simpler one
-    (static, then rotation, then translating) is kept and a warning says so; between two fits of one model, the one
-    with the larger inlier share."""
+    (static, then rotation, then translating) is kept and a warning says so; between two fits of one model, see
+    tie_inlier_share_margin."""
+    tie_inlier_share_margin: float = 0.05
+    """Between near-tied fits of one model, one that keeps a share of the observations as inliers larger by more than
+    this is preferred (else the lower score wins): the score caps outliers, so discarding a tenth of the points
+    costs little (s27 orbit distant without masks: 86.5 % against 99.7 % kept, 0.6 % of the score apart)."""
     min_inlier_share: float = 0.5
     """Warn when the chosen model keeps fewer than this fraction of the observations."""
     min_frame_inliers: int = 6
@@ -154,6 +158,8 @@ class SolverConfig:
              "must be >= 0"),
             (_finite(self.close_score_fraction) and self.close_score_fraction >= 0, "close_score_fraction",
              "must be >= 0"),
+            (_finite(self.tie_inlier_share_margin) and 0 <= self.tie_inlier_share_margin <= 1,
+             "tie_inlier_share_margin", "must be in [0, 1]"),
             (_finite(self.min_inlier_share) and 0 <= self.min_inlier_share <= 1, "min_inlier_share",
              "must be in [0, 1]"),
             (self.min_frame_inliers >= 1, "min_frame_inliers", "must be >= 1"),

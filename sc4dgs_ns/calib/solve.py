@@ -385,22 +385,25 @@ def near_best(fits: list[ModelFit], tie_fraction: float) -> list[ModelFit]:
     return [f for f in fits if f.score - lowest <= tie_fraction * abs(lowest)]
 
 
-def tie_order(fit: ModelFit) -> tuple:
-    """Preference among near-tied fits (lower first): the simpler model (:data:`MODEL_ORDER`), then, between fits
-    of one model, the one that explains the larger share of the observations, then the lower score. Two fits of one
-    model that tie while one keeps many fewer observations differ in what they call outliers, not in how well they
-    fit: the score caps every observation beyond ``outlier_sigmas`` noise sigmas, so discarding a tenth of the
-    points as outliers can cost no more than fitting them a little worse."""
-    return MODEL_ORDER.index(fit.name), -float(fit.inlier.mean()), fit.score
+def preferred_fit(fits: list[ModelFit], share_margin: float) -> ModelFit:
+    """The preferred of near-tied ``fits``: those of the simplest model (:data:`MODEL_ORDER`); of these, the ones
+    whose inlier share is within ``share_margin`` of the largest; of these, the lowest score. Two fits of one model
+    that tie while one keeps many fewer observations differ in what they call outliers, not in how well they fit:
+    the score caps every observation beyond ``outlier_sigmas`` noise sigmas, so discarding a tenth of the points as
+    outliers can cost no more than fitting them a little worse."""
+    simplest = min(MODEL_ORDER.index(f.name) for f in fits)
+    pool = [f for f in fits if MODEL_ORDER.index(f.name) == simplest]
+    most = max(float(f.inlier.mean()) for f in pool)
+    return min((f for f in pool if float(f.inlier.mean()) >= most - share_margin), key=lambda f: f.score)
 
 
-def choose_fit(fits: list[ModelFit], tie_fraction: float) -> ModelFit:
+def choose_fit(fits: list[ModelFit], tie_fraction: float, share_margin: float) -> ModelFit:
     """The scored fit with the lowest score, unless other fits score within ``tie_fraction`` of the best score: a
-    near tie goes to the first of them in :func:`tie_order` (the simpler model, then the larger inlier share). Near
+    near tie goes to :func:`preferred_fit` of them (the simpler model, then a clearly larger inlier share). Near
     ties between rotation and translating come from weak parallax (a pan over a distant or planar scene, a few
     residual moving tracks), where the translating fit is poorly conditioned and the rotation model's adjustment
     still frees regularised translations."""
-    return min(near_best(fits, tie_fraction), key=tie_order)
+    return preferred_fit(near_best(fits, tie_fraction), share_margin)
 
 
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
@@ -455,7 +458,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
     eligible = _eligible(fits, var, config, obs)
     screened = [f for f in near_best(eligible, config.close_score_fraction) if f.name == "translating"]
     if screened:  # the preferred near-best screened translating fit, completed, then judged again
-        top = min(screened, key=tie_order)
+        top = preferred_fit(screened, config.tie_inlier_share_margin)
         tic = time.perf_counter()
         refined = _fit_translating(top.rec, top.valid, obs, config, top.init, top.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
@@ -463,15 +466,15 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         fits = [refined if f is top else f for f in fits]
         var = score_fits(fits, config.outlier_sigmas)
         eligible = _eligible(fits, var, config, obs)
-    best = choose_fit(eligible, config.close_score_fraction)
+    best = choose_fit(eligible, config.close_score_fraction, config.tie_inlier_share_margin)
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)
     ranked = sorted(per_model.values(), key=lambda f: f.score)
     choice = ", ".join(f"{f.name} {f.score:.0f}" for f in ranked)
     rule = "forced" if config.motion != "auto" else (
-        f"lowest score wins; within {config.close_score_fraction:.0%}, the simpler model, then the larger inlier "
-        "share")
+        f"lowest score wins; within {config.close_score_fraction:.0%}, the simpler model, then an inlier share "
+        f"over {config.tie_inlier_share_margin:.0%} larger")
     why = f"model selection ({rule}): {choice}"
     warning = ""
     if len(ranked) > 1 and ranked[1].score - ranked[0].score < config.close_score_fraction * abs(ranked[0].score):

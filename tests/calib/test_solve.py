@@ -107,15 +107,17 @@ def test_a_near_tie_goes_to_the_simpler_model():
         return ModelFit(name, "", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1), 0.0, 1.0, 1.0, 1, score=score)
 
     rotation, translating = fit("rotation", 10_150.0), fit("translating", 10_000.0)  # 1.5 % apart
-    assert choose_fit([translating, rotation], 0.02) is rotation
-    assert choose_fit([translating, rotation], 0.01) is translating
-    assert choose_fit([rotation, translating, fit("static", 10_100.0)], 0.02).name == "static"
-    assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02).score == 9_990.0
+    assert choose_fit([translating, rotation], 0.02, 0.05) is rotation
+    assert choose_fit([translating, rotation], 0.01, 0.05) is translating
+    assert choose_fit([rotation, translating, fit("static", 10_100.0)], 0.02, 0.05).name == "static"
+    assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02, 0.05).score == 9_990.0
 
 
 def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observations():
     """s27 orbit distant without masks: an incremental translating fit that called 14 % of the observations
-    outliers beat, by 0.6 % of the score, one that kept 99.7 %, and the masks took the static scene for moving."""
+    outliers beat, by 0.6 % of the score, one that kept 99.7 %, and the masks took the static scene for moving.
+    A share a few points larger is no reason (s27 distant with estimated masks: 99.5 % against 99.2 %, and the
+    lower score was the better focal)."""
     from sc4dgs_ns.calib.solve import ModelFit, choose_fit
 
     def fit(score, kept):
@@ -124,9 +126,10 @@ def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observation
                         score=score)
 
     discarding, keeping = fit(18_047.0, 865), fit(18_238.0, 997)
-    assert choose_fit([discarding, keeping], 0.02) is keeping
-    assert choose_fit([discarding, keeping], 0.005) is discarding
-    assert choose_fit([discarding, keeping, fit(18_100.0, 997)], 0.02).score == 18_100.0
+    assert choose_fit([discarding, keeping], 0.02, 0.05) is keeping
+    assert choose_fit([discarding, keeping], 0.005, 0.05) is discarding  # not a near tie
+    assert choose_fit([discarding, keeping, fit(18_100.0, 970)], 0.02, 0.05).score == 18_100.0  # 2.7 % less kept
+    assert choose_fit([discarding, keeping], 0.02, 0.2) is discarding  # 13 % more kept is not enough there
 
 
 @pytest.mark.parametrize("kind", ["orbit", "rotate"])
