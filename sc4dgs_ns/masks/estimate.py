@@ -53,7 +53,7 @@ def max_inverse_depths(w2c: np.ndarray, points: np.ndarray, factor: float) -> np
     return out
 
 
-def _calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
+def calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
                        ) -> tuple[SolveResult, np.ndarray, np.ndarray]:
     """Calibrate ``tracks`` (``H`` of them) without the tracks ``drop`` [H] bool (default solver). Returns (the
     result, the ids of the tracks it used [H'], the reprojection score of every track [H])."""
@@ -74,7 +74,7 @@ def _calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
 
 def check_with_confident_tracks(tracks: dict, moving: np.ndarray, two_view: np.ndarray, first: tuple,
                                 config: CalibrationConfig) -> tuple[tuple, dict]:
-    """The first calibration ``first`` (:func:`_calibrate_without` of the tracks not ``moving`` [H]), or the one on
+    """The first calibration ``first`` (:func:`calibrate_without` of the tracks not ``moving`` [H]), or the one on
     the confident-static tracks alone (two-view residual ``two_view`` [H] at most
     :attr:`MaskEstimatorConfig.confident_quantile` of the unflagged tracks') where ``first`` explains those
     tracks :attr:`MaskEstimatorConfig.confident_error_ratio` times worse than it: the other tracks then bend the
@@ -86,7 +86,7 @@ def check_with_confident_tracks(tracks: dict, moving: np.ndarray, two_view: np.n
         return first, {}
     confident = pool & (two_view <= np.quantile(two_view[pool], settings.confident_quantile))
     try:
-        second = _calibrate_without(tracks, ~confident, config)
+        second = calibrate_without(tracks, ~confident, config)
     except InputError:  # too few confident tracks to calibrate on: nothing to check against
         return first, {"confident_tracks": int(confident.sum()), "confident_calibration": "failed"}
     used = np.zeros(len(moving), bool)
@@ -117,7 +117,7 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
     timings["epipolar"] = time.perf_counter() - tic
     tic = time.perf_counter()
     calibration, check = check_with_confident_tracks(tracks, moving, scores,
-                                                     _calibrate_without(tracks, moving, config), config)
+                                                     calibrate_without(tracks, moving, config), config)
     stats.update(check)
     for round_index in range(settings.calibration_rounds):
         result, kept, errors = calibration
@@ -130,7 +130,7 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
             break
         moving = flagged
         if round_index + 1 < settings.calibration_rounds:
-            calibration = _calibrate_without(tracks, moving, config)
+            calibration = calibrate_without(tracks, moving, config)
     timings["calibrate"] = time.perf_counter() - tic
     return moving, result, kept, stats
 

@@ -17,7 +17,7 @@ from sc4dgs_ns.calib.pipeline import calibrate_scene
 from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.frames import load_frames
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.estimate import (_calibrate_without, check_with_confident_tracks, dense_masks, drop_tracks,
+from sc4dgs_ns.masks.estimate import (calibrate_without, check_with_confident_tracks, dense_masks, drop_tracks,
                                       estimate_masks, static_range_points)
 from sc4dgs_ns.masks.output import mask_iou
 from sc4dgs_ns.masks.tracks import epipolar_scores, reprojection_scores
@@ -128,7 +128,7 @@ def test_a_first_calibration_bent_by_the_less_confident_tracks_is_replaced():
     assert stats["confident_calibration"] == "used" and stats["confident_error_ratio"] > 2
     assert chosen[0].focal_px == pytest.approx(FOCAL, rel=0.01)
     assert not (chosen[1] >= num - moving.sum()).any()  # the confident half holds none of the moving tracks
-    good = _calibrate_without(track_arrays, moving, config)
+    good = calibrate_without(track_arrays, moving, config)
     chosen, stats = check_with_confident_tracks(track_arrays, unflagged, two_view, good, config)
     assert stats["confident_calibration"] == "agrees" and chosen is good
     _, stats = check_with_confident_tracks(track_arrays, unflagged, two_view, good,
