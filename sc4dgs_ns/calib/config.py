@@ -24,8 +24,9 @@ CACHE_VERSION = 6
 """Part of the cache key: raised when the same inputs and settings give other results (6: a near tie between two fits
 of one camera model goes to one with a clearly larger inlier share; the motion masks' first calibration is checked
 against the confident-static tracks; 5: the motion masks' static depth range counts the flagged tracks that
-triangulate consistently; 4: a near tie between camera models goes to the simpler one; 3: SPE draws masked frames in a mask-independent order; GrabCut starts from a reset RNG; a held mask
-region is judged by its reliable surround only)."""
+triangulate consistently; 4: a near tie between camera models goes to the simpler one; 3: SPE draws masked frames
+in a mask-independent order; GrabCut starts from a reset RNG; a held mask region is judged by its reliable surround
+only)."""
 LOSSES = ("huber", "cauchy", "l2")
 
 
