@@ -97,6 +97,12 @@ class MaskEstimatorConfig:
     times: such a track is consistent with a static point at that depth (a near structure with few tracks before
     a far background: its tracks miss the far points' tight threshold by a fraction of a pixel), while a moving
     object's track seldom triangulates that well (0: the unflagged static points alone)."""
+    rotation_parallax_factor: float = 3.0
+    """Under a rotation-dominant calibration (whose points do not measure depth) the nearest allowed static inverse
+    depth is instead this many times the 99.5th percentile of the inverse depths that the static tracks seen at
+    least range_track_min_views times show by their parallax (camera units of that calibration). On 25 rotate
+    scenes 3 and 6 give the same mean mask IoU; 1.5 marks near static structure as moving (bench/RESULTS.md
+    issue 10)."""
     range_track_min_views: int = 8
     """Fewest sightings of such a track: a short track of a moving object fits some static point about as well as
     a static one does (on 13 tuning scenes of seeds 0-7, 3 views admitted 79 flagged tracks, 28 of them on the moving
@@ -160,6 +166,8 @@ class MaskEstimatorConfig:
             (_finite(self.range_track_error_factor) and self.range_track_error_factor >= 0,
              "range_track_error_factor", "must be >= 0 (0: off)"),
             (self.range_track_min_views >= 2, "range_track_min_views", "must be >= 2"),
+            (_finite(self.rotation_parallax_factor) and self.rotation_parallax_factor >= 1,
+             "rotation_parallax_factor", "must be >= 1"),
             (_finite(self.min_area_fraction) and 0 <= self.min_area_fraction <= 1, "min_area_fraction",
              "must be in [0, 1]"),
             (_finite(self.weak_fraction) and 0 < self.weak_fraction <= 1, "weak_fraction", "must be in (0, 1]"),

@@ -14,7 +14,8 @@ import numpy as np
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import intrinsics_matrix
 from sc4dgs_ns.masks.dense import densify_masks
-from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores, triangulate_tracks
+from sc4dgs_ns.masks.tracks import (epipolar_scores, flag_outliers, parallax_inverse_depths, reprojection_scores,
+                                    triangulate_tracks)
 
 if TYPE_CHECKING:
     from sc4dgs_ns.calib.solve import SolveResult
@@ -153,14 +154,36 @@ def static_range_points(tracks: dict, moving: np.ndarray, result: SolveResult, k
     return np.concatenate([static_points, points[consistent]]), int(consistent.sum())
 
 
+def rotation_max_inverse_depths(tracks: dict, moving: np.ndarray, result: SolveResult,
+                                settings: MaskEstimatorConfig) -> np.ndarray:
+    """Per frame [N], under a rotation-dominant calibration ``result``: ``rotation_parallax_factor`` x the
+    99.5th percentile of the inverse depths that the parallax of the tracks not flagged in ``moving`` [H] and seen
+    at least ``range_track_min_views`` times shows (:func:`parallax_inverse_depths`; 0 where the cameras do not
+    translate). Such a calibration's points do not measure depth: on a rotate scene the nearest of them was 19x
+    nearer than their median, stretching the static segment over a slow object's motion (bench/RESULTS.md issue
+    10); the parallax of a short track is mostly noise over a small baseline. The same for every frame: the camera
+    centre hardly moves."""
+    ids = tracks["point_ids"]
+    num_tracks = int(tracks["num_points"])
+    rho = parallax_inverse_depths(ids, tracks["points_2d"], num_tracks, result.w2c, result.focal_px, result.cx,
+                                  result.cy)
+    views = np.bincount(ids[ids >= 0], minlength=num_tracks)
+    rho = rho[~moving & np.isfinite(rho) & (views >= settings.range_track_min_views)]
+    nearest = float(np.percentile(rho, 99.5)) if len(rho) else 0.0
+    return np.full(len(result.w2c), settings.rotation_parallax_factor * nearest)
+
+
 def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
                 settings: MaskEstimatorConfig, threshold_px: float, progress=None) -> tuple[np.ndarray, dict]:
     """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
     tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`, whose flagging threshold is
     ``threshold_px``), and the dense stats."""
-    range_points, range_flagged = static_range_points(tracks, moving, result, kept, threshold_px, settings)
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
-    rho_max = max_inverse_depths(result.w2c, range_points, settings.max_inverse_depth_factor)
+    if result.motion == "rotation":
+        rho_max, range_flagged = rotation_max_inverse_depths(tracks, moving, result, settings), 0
+    else:
+        range_points, range_flagged = static_range_points(tracks, moving, result, kept, threshold_px, settings)
+        rho_max = max_inverse_depths(result.w2c, range_points, settings.max_inverse_depth_factor)
     moving_xy = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
                  for i in range(len(rgb))]
     masks, stats = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress)

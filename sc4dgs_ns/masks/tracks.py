@@ -132,6 +132,39 @@ def triangulate_tracks(point_ids: np.ndarray, points_2d: np.ndarray, num_points:
     return points, err_tri, err_far
 
 
+def parallax_inverse_depths(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
+                            focal_px: float, cx: float, cy: float) -> np.ndarray:
+    """The inverse depth [H] (camera units, NaN for a track seen once or never away from its reference view's
+    position) each track's own parallax shows under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the pinhole
+    (focal_px, cx, cy): its sightings' distances from where the camera rotation alone takes its middle sighting,
+    regressed (through 0) on ``focal_px`` x the length of the translation between the two views. A rotation-dominant
+    calibration's points do not measure their depths (their translations are held near 0, a point's depth follows
+    only from parallax above the noise); this does, up to the noise.
+
+    Args:
+        point_ids: [N, tau] track id per slot (-1 = empty). points_2d: [N, tau, 2] pixels.
+    """
+    frame, slot = np.nonzero(point_ids >= 0)
+    pid = point_ids[frame, slot]
+    order = np.lexsort((frame, pid))
+    frame, pid, uv = frame[order], pid[order], points_2d[frame[order], slot[order]].astype(np.float64)
+    counts = np.bincount(pid, minlength=num_points)
+    start = np.concatenate([[0], np.cumsum(counts)])[:-1]
+    ref = (start + counts // 2)[pid]  # [M] each sighting's track's middle sighting
+    R, t = w2c[:, :3, :3], w2c[:, :3, 3]
+    R_rel = R[frame] @ np.transpose(R[frame[ref]], (0, 2, 1))  # [M, 3, 3] reference view -> this view
+    t_rel = t[frame] - np.einsum("mij,mj->mi", R_rel, t[frame[ref]])  # [M, 3]
+    ray = np.concatenate([(uv[ref] - [cx, cy]) / focal_px, np.ones((len(uv), 1))], 1)  # [M, 3]
+    rotated = np.einsum("mij,mj->mi", R_rel, ray)
+    z = np.where(np.abs(rotated[:, 2:]) < 1e-12, 1e-12, rotated[:, 2:])
+    transferred = rotated[:, :2] / z * focal_px + [cx, cy]
+    error = np.linalg.norm(uv - transferred, axis=1)  # [M] pixels
+    baseline = focal_px * np.linalg.norm(t_rel, axis=1)  # [M] pixels per unit inverse depth
+    numerator = np.bincount(pid, weights=error * baseline, minlength=num_points)
+    denominator = np.bincount(pid, weights=baseline ** 2, minlength=num_points)
+    return np.where((counts >= 2) & (denominator > 0), numerator / np.maximum(denominator, 1e-300), np.nan)
+
+
 def reprojection_scores(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
                         focal_px: float, cx: float, cy: float) -> np.ndarray:
     """RMS reprojection error [H] (pixels) of every track under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the

@@ -1,5 +1,5 @@
-"""Small exact two-camera-path fixtures for the mask tests: static points (near and at infinity) and points moving
-on their own, projected by known cameras."""
+"""Small exact fixtures for the mask tests: camera paths (an arc, a pan, a hand-held pan), static points (near and at
+infinity) and points moving on their own, projected by known cameras."""
 
 from __future__ import annotations
 
@@ -20,6 +20,14 @@ def orbit_cameras(num_frames: int, translate: bool = True) -> np.ndarray:
     yaw = 0.3 * s
     rot = np.stack([np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]]) for a in yaw])
     return make_w2c(rot, np.zeros((num_frames, 3)))
+
+
+def hand_held_pan(num_frames: int = 20, sway_m: float = 0.04) -> np.ndarray:
+    """w2c [N, 4, 4]: a 0.3 rad pan about a centre that sways ``sway_m`` sideways over the video."""
+    yaw = np.linspace(-0.15, 0.15, num_frames)
+    rot = np.stack([np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]]) for a in yaw])
+    centres = np.stack([np.linspace(-sway_m / 2, sway_m / 2, num_frames), np.zeros(num_frames), np.zeros(num_frames)], 1)
+    return make_w2c(rot, -np.einsum("nij,nj->ni", rot, centres))
 
 
 def project(w2c: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

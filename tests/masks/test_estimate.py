@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from geometry_fixtures import FOCAL, HEIGHT, WIDTH, planes_video, tracks as geometry_tracks
+from geometry_fixtures import FOCAL, HEIGHT, WIDTH, hand_held_pan, planes_video, project, tracks as geometry_tracks
 from sc4dgs_ns.calib.config import CalibrationConfig
 from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
 from sc4dgs_ns.calib.pipeline import calibrate_scene
@@ -18,7 +18,7 @@ from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.frames import load_frames
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.estimate import (calibrate_without, check_with_confident_tracks, dense_masks, drop_tracks,
-                                      estimate_masks, static_range_points)
+                                      estimate_masks, rotation_max_inverse_depths, static_range_points)
 from sc4dgs_ns.masks.output import mask_iou
 from sc4dgs_ns.masks.tracks import epipolar_scores, reprojection_scores
 from sc4dgs_ns.synth.config import SynthConfig
@@ -35,7 +35,7 @@ def _scene(tmp_path_factory, preset: str, layout: str):
 
 
 @pytest.mark.parametrize("preset, layout, measured", [
-    ("orbit", "room", 0.992), ("rotate", "room", 0.949), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.986),
+    ("orbit", "room", 0.992), ("rotate", "room", 0.968), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.986),
     ("orbit", "distant", 0.969),
 ])
 def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):
@@ -108,6 +108,31 @@ def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
     assert stats["range_flagged_tracks"] == 6
     assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0-0.0001
     assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.68-0.80
+
+
+def test_a_rotation_calibrations_static_range_follows_its_tracks_parallax():
+    """A hand-held pan (4 cm sway) over static points 2-8 m ahead, one short track (2 views, 0.3 px noise) and one
+    flagged track 0.2 m ahead: the range is rotation_parallax_factor / 2 m (the nearest long static track), not
+    set by the short or the flagged one; with no sway there is no range."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(1)
+    w2c = hand_held_pan()
+    n, num = len(w2c), 42
+    depth = np.concatenate([[2.0], rng.uniform(2.5, 8.0, num - 3), [4.0, 0.2]])
+    X = np.stack([rng.uniform(-0.1, 0.1, num) * depth, rng.uniform(-0.1, 0.1, num) * depth, depth], 1)
+    ids = np.broadcast_to(np.arange(num), (n, num)).astype(np.int32).copy()
+    ids[2:, num - 2] = -1  # the short track
+    settings = MaskEstimatorConfig()
+    moving = np.arange(num) == num - 1
+    for sway, expected in ((0.04, settings.rotation_parallax_factor / 2.0), (0.0, 0.0)):
+        cams = hand_held_pan(sway_m=sway)
+        uv, _ = project(cams, np.broadcast_to(X, (n, num, 3)))
+        uv[1, num - 2] += 0.3
+        tracks = {"point_ids": ids, "points_2d": uv.astype(np.float32), "num_points": num}
+        result = SimpleNamespace(motion="rotation", w2c=cams, focal_px=FOCAL, cx=WIDTH / 2, cy=HEIGHT / 2)
+        rho_max = rotation_max_inverse_depths(tracks, moving, result, settings)
+        assert rho_max.shape == (n,) and np.allclose(rho_max, expected, rtol=0.15, atol=1e-9), rho_max[0]
 
 
 def test_a_first_calibration_bent_by_the_less_confident_tracks_is_replaced():

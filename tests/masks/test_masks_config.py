@@ -36,6 +36,7 @@ def test_defaults_validate():
     ("gap_growth_cap", float("nan"), "--config.masks-estimator.gap-growth-cap"),
     ("range_track_error_factor", -1.0, "--config.masks-estimator.range-track-error-factor"),
     ("range_track_min_views", 1, "--config.masks-estimator.range-track-min-views"),
+    ("rotation_parallax_factor", 0.5, "--config.masks-estimator.rotation-parallax-factor"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geometry_fixtures import FOCAL, HEIGHT, WIDTH, tracks
-from sc4dgs_ns.masks.tracks import epipolar_scores, flag_outliers, reprojection_scores, sampson_px, transfer_px
+from geometry_fixtures import FOCAL, HEIGHT, WIDTH, hand_held_pan, project, tracks
+from sc4dgs_ns.masks.tracks import (epipolar_scores, flag_outliers, parallax_inverse_depths, reprojection_scores,
+                                    sampson_px, transfer_px)
 
 
 @pytest.mark.parametrize("translate", [True, False])
@@ -66,3 +67,18 @@ def test_epipolar_scores_survive_an_opencv_estimator_that_fails_an_assertion(mon
     assert np.isfinite(epipolar_scores(ids, uv, ids.shape[1], gap=3)).mean() > 0.9
     monkeypatch.setattr(module.cv2, "findHomography", failing)
     assert np.isnan(epipolar_scores(ids, uv, ids.shape[1], gap=3)).all()
+
+
+def test_parallax_inverse_depths_follow_the_tracks_not_the_calibrated_points():
+    """A hand-held pan (4 cm sway) over points 2-8 m ahead: each track's parallax gives its inverse depth within
+    15 %, from the cameras alone; a track seen once has none."""
+    rng = np.random.default_rng(0)
+    w2c = hand_held_pan()
+    depth = rng.uniform(2.0, 8.0, 40)
+    X = np.stack([rng.uniform(-0.2, 0.2, 40) * depth, rng.uniform(-0.2, 0.2, 40) * depth, depth], 1)
+    uv, _ = project(w2c, np.broadcast_to(X, (len(w2c), 40, 3)))
+    ids = np.broadcast_to(np.arange(40), (len(w2c), 40)).astype(np.int32).copy()
+    ids[1:, 0] = -1
+    rho = parallax_inverse_depths(ids, uv, 40, w2c, FOCAL, WIDTH / 2, HEIGHT / 2)
+    assert np.isnan(rho[0])
+    assert np.allclose(rho[1:], 1 / depth[1:], rtol=0.15), np.abs(rho[1:] * depth[1:] - 1).max()
