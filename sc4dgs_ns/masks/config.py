@@ -120,10 +120,12 @@ class MaskEstimatorConfig:
     persistence_fraction: float = 0.66
     """... that the flow carries onto such a region in this fraction of the frames 1, 2, 4, ... gaps before and
     after (0: off; at the longest gap the flow often loses a small object, so not all of them)."""
-    hold_frames: int = 12
+    hold_frames: int = 24
     """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
-    are not found, for at most this many frames (0: off): an object that slows down or turns stops showing against
-    the background for a while."""
+    are not found, for at most this many frames (0: off): an object that slows down, turns or moves along the
+    epipolar lines (where a static point at another depth explains it) stops showing against the background for a
+    while. 24 instead of 12 kept the sphere of s32 orbit distant over its last 10 frames (IoU 0.634 -> 0.971) and
+    changed no other of 66 fresh scenes (bench/RESULTS.md issue 10)."""
     hold_track_backing: bool = True
     """A carried region that holds a sighting of a track flagged as moving, and no pixel of the mask found on that
     frame, is held as long as such sightings last (the hold_frames count restarts there): a track's flag comes
