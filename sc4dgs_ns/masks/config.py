@@ -89,16 +89,18 @@ class MaskEstimatorConfig:
     static_match_window_px: int = 5
     """Window of that appearance match (pixels, odd)."""
     max_inverse_depth_factor: float = 1.5
-    """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor."""
+    """Nearest allowed static depth = nearest static point depth (0.5th percentile) / this factor (not under a
+    rotation-dominant calibration: rotation_parallax_factor)."""
     range_track_error_factor: float = 3.0
     """The static points that set that range include the tracks flagged as moving whose point triangulated with the
     calibrated cameras lies in front of every view that sees it with an RMS reprojection error of at most this many
     times the flagging threshold (residual_sigmas, min_residual_px) and that are seen at least range_track_min_views
     times: such a track is consistent with a static point at that depth (a near structure with few tracks before
     a far background: its tracks miss the far points' tight threshold by a fraction of a pixel), while a moving
-    object's track seldom triangulates that well (0: the unflagged static points alone)."""
+    object's track seldom triangulates that well (0: the unflagged static points alone). Not under a
+    rotation-dominant calibration (rotation_parallax_factor)."""
     rotation_parallax_factor: float = 3.0
-    """Under a rotation-dominant calibration (whose points do not measure depth) the nearest allowed static inverse
+    """Under a rotation-dominant calibration (whose points do not measure depth) the largest allowed static inverse
     depth is instead this many times the 99.5th percentile of the inverse depths that the static tracks seen at
     least range_track_min_views times show by their parallax (camera units of that calibration). On 25 rotate
     scenes 3 and 6 give the same mean mask IoU; 1.5 marks near static structure as moving (bench/RESULTS.md
@@ -106,7 +108,8 @@ class MaskEstimatorConfig:
     range_track_min_views: int = 8
     """Fewest sightings of such a track: a short track of a moving object fits some static point about as well as
     a static one does (on 13 tuning scenes of seeds 0-7, 3 views admitted 79 flagged tracks, 28 of them on the moving
-    object; 8 views admitted 16, 2 of them on the object, and kept the near structure of s7 distant)."""
+    object; 8 views admitted 16, 2 of them on the object, and kept the near structure of s7 distant). Also the
+    fewest sightings of a static track whose parallax counts under a rotation-dominant calibration."""
     min_area_fraction: float = 0.002
     """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
     or have a median residual of 3x the threshold."""
@@ -124,8 +127,9 @@ class MaskEstimatorConfig:
     """Carry the regions confirmed by persistence along the flow into the following and preceding frames where they
     are not found, for at most this many frames (0: off): an object that slows down, turns or moves along the
     epipolar lines (where a static point at another depth explains it) stops showing against the background for a
-    while. 24 instead of 12 kept the sphere of s32 orbit distant over its last 10 frames (IoU 0.634 -> 0.971) and
-    changed no other of 66 fresh scenes (bench/RESULTS.md issue 10)."""
+    while. 24 instead of 12 kept the sphere of s32 orbit distant over its last 10 frames (IoU 0.634 -> 0.971),
+    raised s6 orbit and distant of the 48 tuning scenes a little and changed none of 66 other fresh scenes
+    (bench/RESULTS.md issue 10)."""
     hold_track_backing: bool = True
     """A carried region that holds a sighting of a track flagged as moving, and no pixel of the mask found on that
     frame, is held as long as such sightings last (the hold_frames count restarts there): a track's flag comes

@@ -158,11 +158,11 @@ def rotation_max_inverse_depths(tracks: dict, moving: np.ndarray, result: SolveR
                                 settings: MaskEstimatorConfig) -> np.ndarray:
     """Per frame [N], under a rotation-dominant calibration ``result``: ``rotation_parallax_factor`` x the
     99.5th percentile of the inverse depths that the parallax of the tracks not flagged in ``moving`` [H] and seen
-    at least ``range_track_min_views`` times shows (:func:`parallax_inverse_depths`; 0 where the cameras do not
-    translate). Such a calibration's points do not measure depth: on a rotate scene the nearest of them was 19x
+    at least ``range_track_min_views`` times shows (:func:`parallax_inverse_depths`; 0 when no such track has a
+    baseline). Such a calibration's points do not measure depth: on a rotate scene the nearest of them was 19x
     nearer than their median, stretching the static segment over a slow object's motion (bench/RESULTS.md issue
-    10); the parallax of a short track is mostly noise over a small baseline. The same for every frame: the camera
-    centre hardly moves."""
+    10); the parallax of a short track is mostly noise over a small baseline. Tracks the calibration left out as
+    outliers but that are not flagged count too. The same for every frame: the camera centre hardly moves."""
     ids = tracks["point_ids"]
     num_tracks = int(tracks["num_points"])
     rho = parallax_inverse_depths(ids, tracks["points_2d"], num_tracks, result.w2c, result.focal_px, result.cx,

@@ -134,12 +134,16 @@ def triangulate_tracks(point_ids: np.ndarray, points_2d: np.ndarray, num_points:
 
 def parallax_inverse_depths(point_ids: np.ndarray, points_2d: np.ndarray, num_points: int, w2c: np.ndarray,
                             focal_px: float, cx: float, cy: float) -> np.ndarray:
-    """The inverse depth [H] (camera units, NaN for a track seen once or never away from its reference view's
-    position) each track's own parallax shows under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the pinhole
+    """The inverse depth [H] (camera units, NaN for a track seen once or only from its reference view's camera
+    centre) each track's own parallax shows under the cameras ``w2c`` [N, 4, 4] (OpenCV) and the pinhole
     (focal_px, cx, cy): its sightings' distances from where the camera rotation alone takes its middle sighting,
     regressed (through 0) on ``focal_px`` x the length of the translation between the two views. A rotation-dominant
     calibration's points do not measure their depths (their translations are held near 0, a point's depth follows
-    only from parallax above the noise); this does, up to the noise.
+    only from parallax above the noise); this does, without trusting the translations' directions (a regularised
+    hand-held model's are weak). Two biases, both left in: the distance is never negative, so the noise reads as
+    parallax (far tracks come out nearer: a larger static range, fewer false motion flags); and a translation along
+    the viewing direction moves a pixel near the image centre less than its length says (such tracks come out
+    farther).
 
     Args:
         point_ids: [N, tau] track id per slot (-1 = empty). points_2d: [N, tau, 2] pixels.

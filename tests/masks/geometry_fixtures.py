@@ -26,7 +26,8 @@ def hand_held_pan(num_frames: int = 20, sway_m: float = 0.04) -> np.ndarray:
     """w2c [N, 4, 4]: a 0.3 rad pan about a centre that sways ``sway_m`` sideways over the video."""
     yaw = np.linspace(-0.15, 0.15, num_frames)
     rot = np.stack([np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]]) for a in yaw])
-    centres = np.stack([np.linspace(-sway_m / 2, sway_m / 2, num_frames), np.zeros(num_frames), np.zeros(num_frames)], 1)
+    zeros = np.zeros(num_frames)
+    centres = np.stack([np.linspace(-sway_m / 2, sway_m / 2, num_frames), zeros, zeros], 1)
     return make_w2c(rot, -np.einsum("nij,nj->ni", rot, centres))
 
 
