@@ -135,6 +135,41 @@ def test_a_rotation_calibrations_static_range_follows_its_tracks_parallax():
         assert rho_max.shape == (n,) and np.allclose(rho_max, expected, rtol=0.15, atol=1e-9), rho_max[0]
 
 
+def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkeypatch):
+    """dense_masks hands the dense stage the parallax range (rotation_max_inverse_depths) when the calibration is
+    rotation-dominant, and the calibrated points' range otherwise."""
+    from types import SimpleNamespace
+
+    import sc4dgs_ns.masks.estimate as estimate_module
+
+    rng = np.random.default_rng(2)
+    w2c = hand_held_pan()
+    n, num = len(w2c), 30
+    depth = rng.uniform(2.0, 8.0, num)
+    X = np.stack([rng.uniform(-0.1, 0.1, num) * depth, rng.uniform(-0.1, 0.1, num) * depth, depth], 1)
+    uv, _ = project(w2c, np.broadcast_to(X, (n, num, 3)))
+    tracks = {"point_ids": np.broadcast_to(np.arange(num), (n, num)).astype(np.int32).copy(),
+              "points_2d": uv.astype(np.float32), "num_points": num}
+    seen = {}
+
+    def fake_densify(rgb, w2c, K, max_inverse_depth, moving_xy, config, progress=None):
+        seen["rho"] = max_inverse_depth
+        return np.zeros(rgb.shape[:3], bool), {}
+
+    monkeypatch.setattr(estimate_module, "densify_masks", fake_densify)
+    rgb = np.zeros((n, 8, 8, 3), np.uint8)
+    moving, kept, settings = np.zeros(num, bool), np.arange(num), MaskEstimatorConfig()
+    model_points = X * 0.05  # a rotation model's points: depths not measured
+    for motion in ("rotation", "translating"):
+        result = SimpleNamespace(motion=motion, w2c=w2c, focal_px=FOCAL, cx=WIDTH / 2, cy=HEIGHT / 2,
+                                 points=model_points, point_valid=np.ones(num, bool))
+        dense_masks(rgb, tracks, moving, result, kept, settings, 0.5)
+        expected = (rotation_max_inverse_depths(tracks, moving, result, settings) if motion == "rotation"
+                    else estimate_module.max_inverse_depths(w2c, model_points, settings.max_inverse_depth_factor))
+        assert np.allclose(seen["rho"], expected)
+    assert seen["rho"].max() > 5 * rotation_max_inverse_depths(tracks, moving, result, settings).max()
+
+
 def test_a_first_calibration_bent_by_the_less_confident_tracks_is_replaced():
     """s28 orbit facade: the moving sphere's tracks pass the two-view screening (a homography explains the wall)
     and bend the first calibration to a focal of 133 px (192 px true); the one on the confident half explains
