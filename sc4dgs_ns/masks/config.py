@@ -62,6 +62,20 @@ class MaskEstimatorConfig:
     flow_sigmas: float = 4.0
     """A pixel is moving where its flow misses the calibrated cameras' prediction (any depth in front of the
     camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
+    depth_consistency_weight: float = 2.0
+    """Where both compared frames' flows are reliable, the residual is at least this many times how far the two
+    flows are from one static depth (:func:`sc4dgs_ns.masks.dense.depth_consistency_px`): an object moving along
+    the epipolar lines fits each pair by a wrong depth, but not both by the same one (0: off)..."""
+    consistency_match_ratio: float = 2.0
+    """... where no one static depth matches both frames' appearance (mean absolute grey difference over
+    static_match_window_px) within this many times the two flows' match: a flow dragged at an occlusion edge also
+    misses one depth, but there the true depth matches both frames about as well as the flows do..."""
+    depth_consistency_levels: int = 1
+    """... at the first this many of the flow_gap_levels gaps (0: off). On the 48 tuning scenes of seeds 0-7, 1
+    (the 2-frame gap) raised the mean mask IoU from 0.931 to 0.940 and lowered none by more than 0.02; 3 gained
+    more on seed 5 but marked a near static box as moving on s0 distant (0.894 -> 0.432): over 8 frames the two
+    pairs' refitted poses and the flows at the near surfaces no longer agree on one depth (bench/RESULTS.md
+    issue 10)."""
     min_flow_residual_px: float = 1.0
     """Floor of the dense threshold (pixels)."""
     weak_fraction: float = 0.6
@@ -165,6 +179,11 @@ class MaskEstimatorConfig:
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
+            (_finite(self.depth_consistency_weight) and self.depth_consistency_weight >= 0, "depth_consistency_weight",
+             "must be >= 0 (0: off)"),
+            (_finite(self.consistency_match_ratio) and self.consistency_match_ratio > 0, "consistency_match_ratio",
+             "must be > 0"),
+            (self.depth_consistency_levels >= 0, "depth_consistency_levels", "must be >= 0 (0: off)"),
             *[(_finite(getattr(self, n)) and getattr(self, n) > 0, n, "must be > 0") for n in positive],
             (_finite(self.gap_growth_cap) and self.gap_growth_cap >= 1, "gap_growth_cap", "must be >= 1"),
             (_finite(self.max_inverse_depth_factor) and self.max_inverse_depth_factor >= 1,

@@ -7,7 +7,11 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`); a region where, in many pixels, a static depth explains
+refitted to its flow (:func:`refit_translation_direction`). Where both directions' flows are reliable, the residual
+is also at least how far the two flows are from one static depth (:func:`depth_consistency_px`: an object moving
+along the epipolar lines fits each pair by a wrong depth, but not both by the same one), unless one static depth
+matches both frames' appearance about as well as the flows do (:func:`joint_static_photometric_error`: a flow
+dragged at an occlusion edge). A region where, in many pixels, a static depth explains
 the appearance clearly better than the flow does (:func:`static_photometric_error`) is a flow error and is dropped
 (:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
 (:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
@@ -138,6 +142,54 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     return residual.reshape(h, w)
 
 
+def depth_consistency_px(flow_a: np.ndarray, rel_a: np.ndarray, flow_b: np.ndarray, rel_b: np.ndarray,
+                         K: np.ndarray, max_inverse_depth: float, reliable: np.ndarray | None = None,
+                         min_parallax_px: float = 0.5, min_pixels: int = 50) -> tuple[np.ndarray, float]:
+    """How far ``[H, W]`` (pixels) the flows of frame i to two frames a and b are from one static depth: each
+    pixel's inverse depth is read from one flow (the point of its static segment nearest the flow target, see
+    :func:`background_residual_px`) and the other flow's target is compared with the image that depth has there;
+    the smaller of the two ways. Zero for a static point; for an object moving along the epipolar lines, which
+    each pair alone explains by a wrong depth, about how much its motion differs from a static point's. The ratio
+    of the two translation lengths is refitted first (the median ratio of the two inverse depths over the
+    ``reliable`` ``[H, W]`` pixels with at least ``min_parallax_px`` of parallax in both pairs, if at least
+    ``min_pixels`` have it): a calibration from sparse points before a far background gets it only roughly, and
+    near static surfaces would then not fit one depth. Returns the distances and that ratio (inverse depth in pair
+    b's units per inverse depth in pair a's).
+
+    Args:
+        flow_a, flow_b: ``[H, W, 2]`` flows from frame i to frames a and b. rel_a, rel_b: ``[4, 4]`` poses of
+            cameras a and b relative to camera i (OpenCV ``x_a = R x_i + t``). K: ``[3, 3]``.
+    """
+    h, w = flow_a.shape[:2]
+    uv = pixel_centres(h, w).reshape(-1, 2)  # [HW, 2]
+    x = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [HW, 3] rays of camera i
+    segments = []
+    for flow, rel in ((flow_a, rel_a), (flow_b, rel_b)):
+        R, t = rel[:3, :3], rel[:3, 3]
+        base = x @ R.T  # [HW, 3]
+        bz = np.maximum(base[:, 2], MIN_Z)
+        p0 = _project(base, K)  # [HW, 2] image at infinity
+        # image at inverse depth rho: p0 + g(rho) D with g = rho / (bz + rho t_z) and D = (K t)_xy - t_z p0
+        D = (K @ t)[:2][None] - t[2] * p0  # [HW, 2]
+        rho_max = np.full(len(uv), float(max_inverse_depth))
+        if t[2] < 0:
+            rho_max = np.minimum(rho_max, np.maximum((bz - MIN_Z) / -t[2], 0.0))
+        y = uv + flow.reshape(-1, 2)
+        g = np.einsum("mi,mi->m", y - p0, D) / np.maximum(np.einsum("mi,mi->m", D, D), 1e-12)
+        g = np.clip(g, 0.0, rho_max / (bz + rho_max * t[2]))
+        rho = g * bz / np.maximum(1.0 - g * t[2], MIN_Z)
+        segments.append((p0, D, bz, t[2], y, rho, g * np.linalg.norm(D, axis=1)))
+    (p0_a, D_a, bz_a, tz_a, y_a, rho_a, par_a), (p0_b, D_b, bz_b, tz_b, y_b, rho_b, par_b) = segments
+    fit = (par_a >= min_parallax_px) & (par_b >= min_parallax_px)
+    if reliable is not None:
+        fit &= reliable.reshape(-1)
+    ratio = float(np.median(rho_b[fit] / rho_a[fit])) if fit.sum() >= min_pixels else 1.0  # rho_b = ratio rho_a
+    predicted_b = p0_b + (ratio * rho_a / (bz_b + ratio * rho_a * tz_b))[:, None] * D_b
+    predicted_a = p0_a + (rho_b / ratio / (bz_a + rho_b / ratio * tz_a))[:, None] * D_a
+    error = np.minimum(np.linalg.norm(y_b - predicted_b, axis=1), np.linalg.norm(y_a - predicted_a, axis=1))
+    return error.reshape(h, w), ratio
+
+
 def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray,
                                 K: np.ndarray, scale_px: float = 0.5, stride: int = 3) -> np.ndarray:
     """Pose ``[4, 4]`` of camera j relative to camera i (OpenCV ``x_j = R x_i + t``): the calibrated rotation and
@@ -252,6 +304,44 @@ def static_photometric_error(patches_i: np.ndarray, grey_j: np.ndarray, pixels: 
     for s in np.linspace(0.0, 1.0, samples):
         target = _project(base + (s * rho_max)[:, None] * t, K)
         best = np.minimum(best, window_abs_difference(patches_i, grey_j, target))
+    return np.where(visible, best, np.inf)
+
+
+def joint_static_photometric_error(patches_i: np.ndarray, grey_a: np.ndarray, grey_b: np.ndarray,
+                                   pixels: np.ndarray, rel_a: np.ndarray, rel_b: np.ndarray, ratio: float,
+                                   K: np.ndarray, max_inverse_depth: float, step_px: float = 1.0,
+                                   max_samples: int = 48) -> np.ndarray:
+    """The best appearance match ``[P]`` one static point could give each of ``pixels`` ``[P, 2]`` (integer column,
+    row; windows ``patches_i``, :func:`window_patches`) in frames a and b at once: the smallest mean of the two
+    :func:`window_abs_difference` over inverse depths 0 .. ``max_inverse_depth`` (pair a's units; ``ratio`` x that
+    in pair b's, :func:`depth_consistency_px`), sampled about every ``step_px`` along the longer of the two segments.
+    Where one flow is dragged at an occlusion edge the true depth matches both frames about as well as the two flows
+    do; on an object moving along the epipolar lines no one depth lands on its texture in both.
+
+    Args:
+        grey_a, grey_b: ``[H, W]`` float32 grey frames. rel_a, rel_b: ``[4, 4]`` poses of cameras a and b relative
+            to camera i (OpenCV).
+    """
+    uv = pixels + 0.5  # [P, 2] pixel centres
+    rays = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [P, 3]
+    views = []
+    for rel, scale in ((rel_a, 1.0), (rel_b, ratio)):
+        base = rays @ rel[:3, :3].T  # [P, 3]
+        views.append((base, scale * rel[:3, 3]))
+    rho_max = np.full(len(uv), float(max_inverse_depth))
+    for base, t in views:
+        if t[2] < 0:  # keep the far end in front of both cameras
+            rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    visible = (views[0][0][:, 2] > MIN_Z) & (views[1][0][:, 2] > MIN_Z)
+    best = np.full(len(uv), np.inf)
+    if not visible.any():
+        return best
+    length = max(float(np.linalg.norm(_project(base + rho_max[:, None] * t, K) - _project(base, K), axis=1)[visible].max())
+                 for base, t in views)
+    for s in np.linspace(0.0, 1.0, int(np.clip(np.ceil(length / step_px) + 1, 2, max_samples))):
+        errors = [window_abs_difference(patches_i, grey, _project(base + (s * rho_max)[:, None] * t, K))
+                  for grey, (base, t) in zip((grey_a, grey_b), views)]
+        best = np.minimum(best, 0.5 * (errors[0] + errors[1]))
     return np.where(visible, best, np.inf)
 
 
@@ -603,7 +693,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     flow = FlowCache(compute_flow, config.flow_memory_gb * 1e9)
 
-    greys_float = [g.astype(np.float32) for g in greys] if config.static_region_fraction > 0 else []
+    greys_float = ([g.astype(np.float32) for g in greys]
+                   if config.static_region_fraction > 0 or config.depth_consistency_weight > 0 else [])
 
     def static_better(i: int, j: int, f_ij: np.ndarray, residual: np.ndarray, w2c_i: np.ndarray,
                       w2c_j: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -622,13 +713,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             better[rows, cols] = by_static < config.static_match_ratio * by_flow
         return tested, better
 
-    def residual_at(i: int, step: int) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    def residual_at(i: int, step: int, consistency: bool) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
         is dragged along; 0 where none), where one was reliable [H, W], and per compared frame j what
         :func:`static_better` needs: (j, flow, residual where reliable, the pair's two poses)."""
         best = np.full((h, w), np.inf)
-        pairs = []
+        pairs, pairs_reliable = [], []
         for j in (i - step, i + step):
             if 0 <= j < n:
                 f_ij, reliable = flow(i, j)
@@ -638,7 +729,26 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
                 pairs.append((j, f_ij, np.where(reliable, r, 0.0), w2c_i, w2c_j))
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
+                pairs_reliable.append(reliable)
         known = np.isfinite(best)
+        if consistency and config.depth_consistency_weight > 0 and len(pairs) == 2:
+            (j_a, f_a, _, wi_a, wj_a), (j_b, f_b, _, wi_b, wj_b) = pairs
+            both = pairs_reliable[0] & pairs_reliable[1]
+            rel_a, rel_b = wj_a @ np.linalg.inv(wi_a), wj_b @ np.linalg.inv(wi_b)
+            consistency, ratio = depth_consistency_px(f_a, rel_a, f_b, rel_b, K, float(max_inverse_depth[i]), both)
+            weighted = np.where(both, config.depth_consistency_weight * consistency, 0.0)
+            rows, cols = np.nonzero((weighted > 0.5 * config.min_flow_residual_px) & (weighted > best))
+            if len(rows):  # believed only where no one static depth matches both frames about as well as the flows
+                pixels = np.stack([cols, rows], 1)
+                patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
+                by_flows = 0.5 * sum(window_abs_difference(patches_i, greys_float[j], pixels + 0.5 + f[rows, cols])
+                                     for j, f in ((j_a, f_a), (j_b, f_b)))
+                by_static = joint_static_photometric_error(patches_i, greys_float[j_a], greys_float[j_b], pixels,
+                                                           rel_a, rel_b, ratio, K, float(max_inverse_depth[i]))
+                explained = np.zeros((h, w), bool)
+                explained[rows, cols] = by_static <= config.consistency_match_ratio * by_flows
+                weighted[explained] = 0.0
+            best = np.where(known, np.maximum(best, weighted), best)
         return np.where(known, best, 0.0), known, pairs
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
@@ -648,8 +758,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
         levels, pairs = [], []
-        for step in steps:
-            residual, reliable, pairs_step = residual_at(i, step)
+        for level, step in enumerate(steps):
+            residual, reliable, pairs_step = residual_at(i, step, level < config.depth_consistency_levels)
             pairs += pairs_step
             sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
             threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)

@@ -14,8 +14,8 @@ import pytest
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, carry_regions, clean_mask,
-                                   combine_gaps, drop_static_explained, fill_holes, hold_masks, persistent_regions,
-                                   refine_boundary, refit_translation_direction, regions_standing_out,
+                                   combine_gaps, depth_consistency_px, drop_static_explained, fill_holes, hold_masks,
+                                   joint_static_photometric_error, persistent_regions, refine_boundary, refit_translation_direction, regions_standing_out,
                                    static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -57,6 +57,25 @@ def test_points_nearer_than_the_static_range_are_moving():
     flow = _exact_flow(np.full((H, W), 0.5), w2c_j)  # 0.5 m: nearer than the nearest static 1.5 m
     residual = background_residual_px(flow, np.eye(4), w2c_j, K, max_inverse_depth=1.0 / 1.5)
     assert residual.min() > 0.3 * F * (1 / 0.5 - 1 / 1.5) - 1e-6  # the parallax beyond the allowed one
+
+
+def test_depth_consistency_is_zero_for_static_points_and_finds_motion_along_the_epipolar_lines():
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(2.0, 5.0, (H, W))
+    after = make_w2c(_rotation_y(0.03), np.array([0.2, 0.02, 0.05]))  # camera a, then camera b on the other side
+    before = make_w2c(_rotation_y(-0.03), np.array([-0.2, -0.01, -0.03]))
+    flow_a, flow_b = _exact_flow(depth, after), _exact_flow(depth, before)
+    assert depth_consistency_px(flow_a, after, flow_b, before, K, 1.0 / 1.5)[0].max() < 1e-6
+    # a patch whose parallax is 1.5 x a static point's towards a and 0.5 x towards b (it moves along the epipolar
+    # lines, faster after frame i than before): each pair alone explains it by some static depth, both by none
+    moved_a, moved_b = flow_a.copy(), flow_b.copy()
+    moved_a[20:30, 30:40] = _exact_flow(depth, make_w2c(after[:3, :3], 1.5 * after[:3, 3]))[20:30, 30:40]
+    moved_b[20:30, 30:40] = _exact_flow(depth, make_w2c(before[:3, :3], 0.5 * before[:3, 3]))[20:30, 30:40]
+    for flow, pose in ((moved_a, after), (moved_b, before)):
+        assert background_residual_px(flow, np.eye(4), pose, K, 1.0)[20:30, 30:40].max() < 1e-6
+    consistency, ratio = depth_consistency_px(moved_a, after, moved_b, before, K, 1.0)
+    assert consistency[:20].max() < 1e-6
+    assert consistency[20:30, 30:40].min() > 0.5 * F * 0.2 / depth.max()  # half a static point's parallax to b
 
 
 def test_fill_holes_and_clean_mask():
@@ -398,6 +417,42 @@ def test_a_static_depth_explains_a_dragged_flow_but_not_a_moving_patch():
             assert np.median(by_static) < 1.0 and (by_static + 0.5 < by_flow).mean() > 0.95
         else:
             assert np.median(by_flow) < 1.0 and (by_static > by_flow + 5.0).mean() > 0.95
+
+
+def test_one_static_depth_explains_a_dragged_flow_in_both_frames_but_not_a_patch_moving_along_the_lines():
+    """A textured wall 3 m away, camera a 0.3 m to one side (content 7 px right), camera b 0.3 m to the other (7 px
+    left). A flow dragged 3 px along the epipolar line towards a (as at an occlusion edge) and a patch that moved
+    3 px along it between frame i and frame a (its flows right) both miss one static depth by about 3 px; the wall's
+    depth matches both frames of the dragged pixels better than the flows do (sampled about every pixel, so not
+    exactly), and no depth lands on the patch in both frames."""
+    import cv2
+
+    max_inverse_depth = 0.66  # largest static inverse depth: the 14 samples along the 13.9 px segment pass 0.07 px from 7 px
+    rng = np.random.default_rng(2)
+    grey_i = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 1.5) * 3 - 255
+    grey_a, grey_b = np.roll(grey_i, 7, axis=1), np.roll(grey_i, -7, axis=1)
+    grey_a[28:38, 45:55] = grey_i[28:38, 35:45]  # the patch: 10 px right in frame a, where the wall moves 7
+    rel_a, rel_b = make_w2c(np.eye(3), np.array([0.3, 0.0, 0.0])), make_w2c(np.eye(3), np.array([-0.3, 0.0, 0.0]))
+    flow_a, flow_b = np.zeros((H, W, 2)), np.zeros((H, W, 2))
+    flow_a[..., 0], flow_b[..., 0] = 7.0, -7.0
+    flow_a[28:38, 35:45, 0] = 10.0  # the moving patch (right)
+    flow_a[8:18, 15:25, 0] = 10.0  # dragged (wrong)
+    consistency, ratio = depth_consistency_px(flow_a, rel_a, flow_b, rel_b, K, max_inverse_depth)
+    assert abs(ratio - 1.0) < 1e-6
+    dragged, moving = (np.stack(np.meshgrid(np.arange(c0, c0 + 6), np.arange(r0, r0 + 6)), -1).reshape(-1, 2)
+                       for r0, c0 in ((10, 17), (30, 37)))  # their inner pixels [P, 2] (column, row)
+    for pixels, static_fits in ((dragged, True), (moving, False)):
+        rows, cols = pixels[:, 1], pixels[:, 0]
+        assert consistency[rows, cols].min() > 1.0
+        patches = window_patches(grey_i, pixels, 5)
+        by_flows = 0.5 * (window_abs_difference(patches, grey_a, pixels + 0.5 + flow_a[rows, cols])
+                          + window_abs_difference(patches, grey_b, pixels + 0.5 + flow_b[rows, cols]))
+        by_static = joint_static_photometric_error(patches, grey_a, grey_b, pixels, rel_a, rel_b, ratio, K, max_inverse_depth)
+        ratio_kept = MaskEstimatorConfig().consistency_match_ratio  # the consistency is believed above it
+        if static_fits:
+            assert (by_static < 0.5 * by_flows).all()
+        else:
+            assert np.median(by_flows) < 1.0 and (by_static > ratio_kept * by_flows + 3.0).mean() > 0.95
 
 
 def test_drop_static_explained_drops_a_region_a_static_depth_explains_and_keeps_the_other():

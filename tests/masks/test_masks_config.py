@@ -37,6 +37,9 @@ def test_defaults_validate():
     ("range_track_error_factor", -1.0, "--config.masks-estimator.range-track-error-factor"),
     ("range_track_min_views", 1, "--config.masks-estimator.range-track-min-views"),
     ("rotation_parallax_factor", 0.5, "--config.masks-estimator.rotation-parallax-factor"),
+    ("depth_consistency_weight", -1.0, "--config.masks-estimator.depth-consistency-weight"),
+    ("consistency_match_ratio", 0.0, "--config.masks-estimator.consistency-match-ratio"),
+    ("depth_consistency_levels", -1, "--config.masks-estimator.depth-consistency-levels"),
 ])
 def test_bad_estimator_settings_name_the_option(field, value, flag):
     config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(**{field: value}))
