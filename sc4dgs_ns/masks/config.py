@@ -64,8 +64,9 @@ class MaskEstimatorConfig:
     camera, up to max_inverse_depth_factor x the nearest static point) by this many robust sigmas."""
     depth_consistency_weight: float = 2.0
     """Where both compared frames' flows are reliable, the residual is at least this many times how far the two
-    flows are from one static depth (:func:`sc4dgs_ns.masks.dense.depth_consistency_px`): an object moving along
-    the epipolar lines fits each pair by a wrong depth, but not both by the same one (0: off)..."""
+    flows are from one static depth (:func:`sc4dgs_ns.masks.dense.depth_consistency_px`; the distance includes each
+    flow's miss of its own static segment): an object moving along the epipolar lines fits each pair by a wrong
+    depth, but not both by the same one (0: off)..."""
     consistency_match_ratio: float = 2.0
     """... where no one static depth matches both frames' appearance (mean absolute grey difference over
     static_match_window_px) within this many times the two flows' match: a flow dragged at an occlusion edge also

@@ -7,8 +7,9 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`). Where both directions' flows are reliable, the residual
-is also at least how far the two flows are from one static depth (:func:`depth_consistency_px`: an object moving
+refitted to its flow (:func:`refit_translation_direction`). At the shortest gap, where both directions' flows are
+reliable, the residual is also at least a weight x how far the two flows are from one static depth (the distance
+includes each flow's miss of its own segment; :func:`depth_consistency_px`: an object moving
 along the epipolar lines fits each pair by a wrong depth, but not both by the same one), unless one static depth
 matches both frames' appearance about as well as the flows do (:func:`joint_static_photometric_error`: a flow
 dragged at an occlusion edge). A region where, in many pixels, a static depth explains
@@ -178,16 +179,18 @@ def depth_consistency_px(flow_a: np.ndarray, rel_a: np.ndarray, flow_b: np.ndarr
         g = np.einsum("mi,mi->m", y - p0, D) / np.maximum(np.einsum("mi,mi->m", D, D), 1e-12)
         g = np.clip(g, 0.0, rho_max / (bz + rho_max * t[2]))
         rho = g * bz / np.maximum(1.0 - g * t[2], MIN_Z)
-        segments.append((p0, D, bz, t[2], y, rho, g * np.linalg.norm(D, axis=1)))
-    (p0_a, D_a, bz_a, tz_a, y_a, rho_a, par_a), (p0_b, D_b, bz_b, tz_b, y_b, rho_b, par_b) = segments
+        segments.append((p0, D, bz, t[2], y, rho, g * np.linalg.norm(D, axis=1), base[:, 2] > MIN_Z))
+    (p0_a, D_a, bz_a, tz_a, y_a, rho_a, par_a, in_a), (p0_b, D_b, bz_b, tz_b, y_b, rho_b, par_b, in_b) = segments
     fit = (par_a >= min_parallax_px) & (par_b >= min_parallax_px)
     if reliable is not None:
         fit &= reliable.reshape(-1)
     ratio = float(np.median(rho_b[fit] / rho_a[fit])) if fit.sum() >= min_pixels else 1.0  # rho_b = ratio rho_a
-    predicted_b = p0_b + (ratio * rho_a / (bz_b + ratio * rho_a * tz_b))[:, None] * D_b
-    predicted_a = p0_a + (rho_b / ratio / (bz_a + rho_b / ratio * tz_a))[:, None] * D_a
+    rho_in_b, rho_in_a = ratio * rho_a, rho_b / ratio  # each depth in the other pair's units
+    predicted_b = p0_b + (rho_in_b / np.maximum(bz_b + rho_in_b * tz_b, MIN_Z))[:, None] * D_b
+    predicted_a = p0_a + (rho_in_a / np.maximum(bz_a + rho_in_a * tz_a, MIN_Z))[:, None] * D_a
     error = np.minimum(np.linalg.norm(y_b - predicted_b, axis=1), np.linalg.norm(y_a - predicted_a, axis=1))
-    return error.reshape(h, w), ratio
+    error = np.where(in_a & in_b, np.minimum(np.nan_to_num(error, nan=0.0, posinf=1e6), 1e6), 0.0)
+    return error.reshape(h, w), ratio  # 0 where the ray leaves camera a's or b's view (no static image there)
 
 
 def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray,
@@ -314,7 +317,8 @@ def joint_static_photometric_error(patches_i: np.ndarray, grey_a: np.ndarray, gr
     """The best appearance match ``[P]`` one static point could give each of ``pixels`` ``[P, 2]`` (integer column,
     row; windows ``patches_i``, :func:`window_patches`) in frames a and b at once: the smallest mean of the two
     :func:`window_abs_difference` over inverse depths 0 .. ``max_inverse_depth`` (pair a's units; ``ratio`` x that
-    in pair b's, :func:`depth_consistency_px`), sampled about every ``step_px`` along the longer of the two segments.
+    in pair b's, :func:`depth_consistency_px`), sampled evenly in inverse depth about every ``step_px`` along the
+    longer of the two segments (at most ``max_samples``).
     Where one flow is dragged at an occlusion edge the true depth matches both frames about as well as the two flows
     do; on an object moving along the epipolar lines no one depth lands on its texture in both.
 
@@ -336,8 +340,8 @@ def joint_static_photometric_error(patches_i: np.ndarray, grey_a: np.ndarray, gr
     best = np.full(len(uv), np.inf)
     if not visible.any():
         return best
-    length = max(float(np.linalg.norm(_project(base + rho_max[:, None] * t, K) - _project(base, K), axis=1)[visible].max())
-                 for base, t in views)
+    length = max(float(np.linalg.norm(_project(base + rho_max[:, None] * t, K) - _project(base, K), axis=1)[visible]
+                       .max()) for base, t in views)
     for s in np.linspace(0.0, 1.0, int(np.clip(np.ceil(length / step_px) + 1, 2, max_samples))):
         errors = [window_abs_difference(patches_i, grey, _project(base + (s * rho_max)[:, None] * t, K))
                   for grey, (base, t) in zip((grey_a, grey_b), views)]
@@ -713,7 +717,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             better[rows, cols] = by_static < config.static_match_ratio * by_flow
         return tested, better
 
-    def residual_at(i: int, step: int, consistency: bool) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    def residual_at(i: int, step: int, use_consistency: bool) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
         is dragged along; 0 where none), where one was reliable [H, W], and per compared frame j what
@@ -731,7 +735,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
                 pairs_reliable.append(reliable)
         known = np.isfinite(best)
-        if consistency and config.depth_consistency_weight > 0 and len(pairs) == 2:
+        if use_consistency and config.depth_consistency_weight > 0 and len(pairs) == 2:
             (j_a, f_a, _, wi_a, wj_a), (j_b, f_b, _, wi_b, wj_b) = pairs
             both = pairs_reliable[0] & pairs_reliable[1]
             rel_a, rel_b = wj_a @ np.linalg.inv(wi_a), wj_b @ np.linalg.inv(wi_b)

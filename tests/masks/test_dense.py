@@ -15,7 +15,8 @@ from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, carry_regions, clean_mask,
                                    combine_gaps, depth_consistency_px, drop_static_explained, fill_holes, hold_masks,
-                                   joint_static_photometric_error, persistent_regions, refine_boundary, refit_translation_direction, regions_standing_out,
+                                   joint_static_photometric_error, persistent_regions, refine_boundary,
+                                   refit_translation_direction, regions_standing_out,
                                    static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -66,6 +67,10 @@ def test_depth_consistency_is_zero_for_static_points_and_finds_motion_along_the_
     before = make_w2c(_rotation_y(-0.03), np.array([-0.2, -0.01, -0.03]))
     flow_a, flow_b = _exact_flow(depth, after), _exact_flow(depth, before)
     assert depth_consistency_px(flow_a, after, flow_b, before, K, 1.0 / 1.5)[0].max() < 1e-6
+    # a calibration that got camera b's translation length half right: the ratio is refitted and nothing is off
+    half = make_w2c(before[:3, :3], 0.5 * before[:3, 3])
+    consistency, ratio = depth_consistency_px(flow_a, after, flow_b, half, K, 1.0)
+    assert abs(ratio - 2.0) < 1e-6 and consistency.max() < 1e-6
     # a patch whose parallax is 1.5 x a static point's towards a and 0.5 x towards b (it moves along the epipolar
     # lines, faster after frame i than before): each pair alone explains it by some static depth, both by none
     moved_a, moved_b = flow_a.copy(), flow_b.copy()
@@ -73,7 +78,7 @@ def test_depth_consistency_is_zero_for_static_points_and_finds_motion_along_the_
     moved_b[20:30, 30:40] = _exact_flow(depth, make_w2c(before[:3, :3], 0.5 * before[:3, 3]))[20:30, 30:40]
     for flow, pose in ((moved_a, after), (moved_b, before)):
         assert background_residual_px(flow, np.eye(4), pose, K, 1.0)[20:30, 30:40].max() < 1e-6
-    consistency, ratio = depth_consistency_px(moved_a, after, moved_b, before, K, 1.0)
+    consistency, _ = depth_consistency_px(moved_a, after, moved_b, before, K, 1.0)
     assert consistency[:20].max() < 1e-6
     assert consistency[20:30, 30:40].min() > 0.5 * F * 0.2 / depth.max()  # half a static point's parallax to b
 
@@ -427,7 +432,7 @@ def test_one_static_depth_explains_a_dragged_flow_in_both_frames_but_not_a_patch
     exactly), and no depth lands on the patch in both frames."""
     import cv2
 
-    max_inverse_depth = 0.66  # largest static inverse depth: the 14 samples along the 13.9 px segment pass 0.07 px from 7 px
+    max_inverse_depth = 0.66  # the 14 samples along the 13.9 px segment pass 0.07 px from the wall's 7 px
     rng = np.random.default_rng(2)
     grey_i = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 1.5) * 3 - 255
     grey_a, grey_b = np.roll(grey_i, 7, axis=1), np.roll(grey_i, -7, axis=1)
@@ -447,7 +452,8 @@ def test_one_static_depth_explains_a_dragged_flow_in_both_frames_but_not_a_patch
         patches = window_patches(grey_i, pixels, 5)
         by_flows = 0.5 * (window_abs_difference(patches, grey_a, pixels + 0.5 + flow_a[rows, cols])
                           + window_abs_difference(patches, grey_b, pixels + 0.5 + flow_b[rows, cols]))
-        by_static = joint_static_photometric_error(patches, grey_a, grey_b, pixels, rel_a, rel_b, ratio, K, max_inverse_depth)
+        by_static = joint_static_photometric_error(patches, grey_a, grey_b, pixels, rel_a, rel_b, ratio, K,
+                                                   max_inverse_depth)
         ratio_kept = MaskEstimatorConfig().consistency_match_ratio  # the consistency is believed above it
         if static_fits:
             assert (by_static < 0.5 * by_flows).all()
