@@ -51,6 +51,11 @@ class MaskEstimatorConfig:
     rotation_compensated: bool = True
     """Warp each frame onto the other by the calibrated camera rotation before the flow (the flow then only finds
     the parallax and what moves)."""
+    gain_tolerance: float = 0.03
+    """Where frame i is more than this fraction brighter or darker than the frame it is compared with (the median
+    ratio of corresponding pixels under a first flow), the other frame is scaled by that ratio and the flow computed
+    again, and the appearance checks use it too (0: off): a lighting or exposure change otherwise shows as flow
+    errors on smooth surfaces. Smaller differences are left alone: the ratio itself is that noisy."""
     flow_gap_levels: int = 3
     """Also compare each frame with the frames 2, 4, ... x flow_gap_frames away (this many gaps in all: slow
     objects show over longer gaps) and keep the largest residual, each in units of its own threshold and capped by
@@ -180,6 +185,8 @@ class MaskEstimatorConfig:
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
+            (_finite(self.gain_tolerance) and 0 <= self.gain_tolerance < 1, "gain_tolerance",
+             "must be in [0, 1) (0: off)"),
             (_finite(self.depth_consistency_weight) and self.depth_consistency_weight >= 0, "depth_consistency_weight",
              "must be >= 0 (0: off)"),
             (_finite(self.consistency_match_ratio) and self.consistency_match_ratio > 0, "consistency_match_ratio",

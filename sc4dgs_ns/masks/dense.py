@@ -7,7 +7,8 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`). At the shortest gap, where both directions' flows are
+refitted to its flow (:func:`refit_translation_direction`) and, where the two frames' brightness differs (a lighting
+or exposure change, :func:`brightness_gain`), the flow computed again with the other frame scaled to match. At the shortest gap, where both directions' flows are
 reliable, the residual is also at least a weight x how far the two flows are from one static depth (the distance
 includes each flow's miss of its own segment; :func:`depth_consistency_px`: an object moving
 along the epipolar lines fits each pair by a wrong depth, but not both by the same one), unless one static depth
@@ -51,17 +52,34 @@ PIXEL_TO_OPENCV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]]
 """Project pixel coordinates (top-left centre at 0.5) -> OpenCV's (top-left centre at 0)."""
 
 
-def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float
-              ) -> tuple[np.ndarray, np.ndarray]:
+def brightness_gain(grey_i: np.ndarray, grey_j: np.ndarray, flow: np.ndarray, reliable: np.ndarray,
+                    min_level: float = 16.0, min_fraction: float = 0.01) -> float:
+    """How much brighter frame i is than frame j: the median ratio of ``grey_i`` ``[H, W]`` uint8 to ``grey_j``
+    at the flow's targets (``flow`` ``[H, W, 2]`` i -> j) over the ``reliable`` ``[H, W]`` pixels where both are at
+    least ``min_level``; 1 where under ``min_fraction`` of the frame is left. Corresponding pixels, so a moving
+    object or new content coming into view do not bias it; the flow need only be roughly right (DIS matches
+    mean-normalised patches)."""
+    warped = warp_by_flow(grey_j.astype(np.float32), flow)  # [H, W] frame j at the targets
+    use = reliable & (grey_i >= min_level) & (warped >= min_level)
+    if use.mean() < min_fraction:
+        return 1.0
+    return float(np.median(grey_i[use] / warped[use]))
+
+
+def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float,
+              gain: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Flow ``[H, W, 2]`` from frame i to frame j and where it is reliable ``[H, W]`` bool (forward-backward
     consistent, landing inside frame j).
 
     With ``homography`` ``[3, 3]`` (project pixels of i -> j, e.g. the camera rotation's ``K R K^-1``) frame j is
     first warped onto frame i by it, so that the flow only has to find what the rotation does not explain (smaller
-    displacements, more accurate flow), and the flow returned is the composition.
+    displacements, more accurate flow), and the flow returned is the composition. Frame j's values are scaled by
+    ``gain`` first (e.g. :func:`brightness_gain`: the flow's refinement assumes constant brightness).
     """
     h, w = grey_i.shape
     H_cv = np.eye(3) if homography is None else PIXEL_TO_OPENCV @ homography @ np.linalg.inv(PIXEL_TO_OPENCV)
+    if gain != 1.0:
+        grey_j = np.clip(np.rint(grey_j.astype(np.float32) * gain), 0, 255).astype(np.uint8)
     warped = grey_j if homography is None else cv2.warpPerspective(
         grey_j, H_cv, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
     residual_flow = dense_flow(grey_i, warped)  # [H, W, 2] in frame i's coordinates
@@ -690,10 +708,21 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
 
-    def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    def homography(i: int, j: int) -> np.ndarray | None:
         rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
-        homography = K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
-        return pair_flow(greys[i], greys[j], homography, config.flow_fb_threshold_px)
+        return K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
+
+    gains: dict[tuple[int, int], float] = {}  # frame j's brightness scale towards frame i, set with the flow
+
+    def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        f_ij, reliable = pair_flow(greys[i], greys[j], homography(i, j), config.flow_fb_threshold_px)
+        gains[(i, j)] = 1.0
+        if config.gain_tolerance > 0:
+            g = brightness_gain(greys[i], greys[j], f_ij, reliable)
+            if abs(g - 1.0) > config.gain_tolerance:  # a lighting or exposure change: the flow again, compensated
+                gains[(i, j)] = g
+                f_ij, reliable = pair_flow(greys[i], greys[j], homography(i, j), config.flow_fb_threshold_px, g)
+        return f_ij, reliable
 
     flow = FlowCache(compute_flow, config.flow_memory_gb * 1e9)
 
@@ -711,8 +740,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if len(rows):
             pixels = np.stack([cols, rows], 1)
             patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
-            by_flow = window_abs_difference(patches_i, greys_float[j], pixels + 0.5 + f_ij[rows, cols])
-            by_static = static_photometric_error(patches_i, greys_float[j], pixels, w2c_i, w2c_j, K,
+            grey_j = greys_float[j] * np.float32(gains[(i, j)])
+            by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
+            by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
                                                  float(max_inverse_depth[i]))
             better[rows, cols] = by_static < config.static_match_ratio * by_flow
         return tested, better
@@ -745,9 +775,10 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if len(rows):  # believed only where no one static depth matches both frames about as well as the flows
                 pixels = np.stack([cols, rows], 1)
                 patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
-                by_flows = 0.5 * sum(window_abs_difference(patches_i, greys_float[j], pixels + 0.5 + f[rows, cols])
-                                     for j, f in ((j_a, f_a), (j_b, f_b)))
-                by_static = joint_static_photometric_error(patches_i, greys_float[j_a], greys_float[j_b], pixels,
+                grey_a, grey_b = (greys_float[j] * np.float32(gains[(i, j)]) for j in (j_a, j_b))
+                by_flows = 0.5 * sum(window_abs_difference(patches_i, grey, pixels + 0.5 + f[rows, cols])
+                                     for grey, f in ((grey_a, f_a), (grey_b, f_b)))
+                by_static = joint_static_photometric_error(patches_i, grey_a, grey_b, pixels,
                                                            rel_a, rel_b, ratio, K, float(max_inverse_depth[i]))
                 explained = np.zeros((h, w), bool)
                 explained[rows, cols] = by_static <= config.consistency_match_ratio * by_flows

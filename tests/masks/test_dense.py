@@ -13,10 +13,10 @@ import pytest
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
-from sc4dgs_ns.masks.dense import (background_residual_px, candidate_regions, carry_regions, clean_mask,
-                                   combine_gaps, depth_consistency_px, drop_static_explained, fill_holes, hold_masks,
-                                   joint_static_photometric_error, persistent_regions, refine_boundary,
-                                   refit_translation_direction, regions_standing_out,
+from sc4dgs_ns.masks.dense import (background_residual_px, brightness_gain, candidate_regions, carry_regions,
+                                   clean_mask, combine_gaps, depth_consistency_px, drop_static_explained, fill_holes,
+                                   hold_masks, joint_static_photometric_error, pair_flow, persistent_regions,
+                                   refine_boundary, refit_translation_direction, regions_standing_out,
                                    static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
@@ -155,6 +155,25 @@ def test_persistent_regions_keep_what_moves_on_and_drop_flicker():
     off = persistent_regions(scaled, np.ones((n, H, W), bool), [step], flow,
                              MaskEstimatorConfig(persistence_fraction=0.0), H * W)
     assert not off.any()
+
+
+@pytest.mark.parametrize("change", [0.8, 1.2])
+def test_brightness_gain_undoes_a_lighting_change_before_the_flow(change):
+    """A smooth texture moved by (2, 1) px and made ``change`` x as bright: the gain read from the flow without it
+    is 1 / change (2 %), and the flow with it is closer to the true motion (measured 0.024 px mean error vs
+    0.050-0.055 px without)."""
+    rng = np.random.default_rng(0)
+    big = cv2.GaussianBlur(rng.uniform(0, 255, (H + 20, W + 20)).astype(np.float32), (0, 0), 3)
+    big = (big - big.min()) / (big.max() - big.min()) * 200 + 30
+    grey_i = big[10:10 + H, 10:10 + W].astype(np.uint8)
+    grey_j = np.clip(big[9:9 + H, 8:8 + W] * change, 0, 255).astype(np.uint8)  # frame i's content at +(2, 1)
+    flow, reliable = pair_flow(grey_i, grey_j, None, 1.0)
+    gain = brightness_gain(grey_i, grey_j, flow, reliable)
+    assert gain == pytest.approx(1 / change, rel=0.02)
+    compensated, _ = pair_flow(grey_i, grey_j, None, 1.0, gain)
+    errors = [np.linalg.norm(f - np.array([2.0, 1.0]), axis=-1)[5:-5, 5:-5].mean() for f in (flow, compensated)]
+    assert errors[1] < 0.7 * errors[0]
+    assert brightness_gain(grey_i, grey_j, flow, np.zeros((H, W), bool)) == 1.0  # nothing reliable: no gain
 
 
 def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
