@@ -7,8 +7,9 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`) and, where the two frames' brightness differs (a lighting
-or exposure change, :func:`brightness_gain`), the flow computed again with the other frame scaled to match. At the shortest gap, where both directions' flows are
+refitted to its flow (:func:`refit_translation_direction`) and, where the two frames' brightness differs (a
+lighting or exposure change, :func:`brightness_gain`), the flow computed again, and the appearance checks below
+made, with the other frame scaled to match. At the shortest gap, where both directions' flows are
 reliable, the residual is also at least a weight x how far the two flows are from one static depth (the distance
 includes each flow's miss of its own segment; :func:`depth_consistency_px`: an object moving
 along the epipolar lines fits each pair by a wrong depth, but not both by the same one), unless one static depth
@@ -53,17 +54,21 @@ PIXEL_TO_OPENCV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]]
 
 
 def brightness_gain(grey_i: np.ndarray, grey_j: np.ndarray, flow: np.ndarray, reliable: np.ndarray,
-                    min_level: float = 16.0, min_fraction: float = 0.01) -> float:
+                    min_level: float = 16.0, max_level: float = 250.0, min_fraction: float = 0.01,
+                    max_ratio: float = 2.0) -> float:
     """How much brighter frame i is than frame j: the median ratio of ``grey_i`` ``[H, W]`` uint8 to ``grey_j``
-    at the flow's targets (``flow`` ``[H, W, 2]`` i -> j) over the ``reliable`` ``[H, W]`` pixels where both are at
-    least ``min_level``; 1 where under ``min_fraction`` of the frame is left. Corresponding pixels, so a moving
-    object or new content coming into view do not bias it; the flow need only be roughly right (DIS matches
-    mean-normalised patches)."""
+    at the flow's targets (``flow`` ``[H, W, 2]`` i -> j) over the ``reliable`` ``[H, W]`` pixels where both are
+    within ``min_level`` .. ``max_level`` (saturated pixels keep a ratio of 1 whatever the change); 1 where under
+    ``min_fraction`` of the frame is left or the ratio is beyond 1 / ``max_ratio`` .. ``max_ratio`` (not a lighting
+    change the flow could have matched). Corresponding pixels, so a moving object or new content coming into view
+    do not bias it; the flow need only be roughly right (DIS matches mean-normalised patches). One gain for the
+    whole frame: a local light change is not modelled."""
     warped = warp_by_flow(grey_j.astype(np.float32), flow)  # [H, W] frame j at the targets
-    use = reliable & (grey_i >= min_level) & (warped >= min_level)
+    use = reliable & (grey_i >= min_level) & (grey_i <= max_level) & (warped >= min_level) & (warped <= max_level)
     if use.mean() < min_fraction:
         return 1.0
-    return float(np.median(grey_i[use] / warped[use]))
+    ratio = float(np.median(grey_i[use] / warped[use]))
+    return ratio if 1.0 / max_ratio <= ratio <= max_ratio else 1.0
 
 
 def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float,
@@ -101,7 +106,7 @@ class FlowCache:
         self._compute, self._max_bytes = compute, max_bytes
         self._pairs: OrderedDict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._bytes = 0
-        self.computed = 0  # flows computed, recomputations included
+        self.computed = 0  # pairs computed (a brightness-matched pair runs the flow twice), recomputations included
 
     def __call__(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
         if (i, j) in self._pairs:
@@ -715,14 +720,20 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     gains: dict[tuple[int, int], float] = {}  # frame j's brightness scale towards frame i, set with the flow
 
     def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-        f_ij, reliable = pair_flow(greys[i], greys[j], homography(i, j), config.flow_fb_threshold_px)
+        homography_ij = homography(i, j)
+        f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px)
         gains[(i, j)] = 1.0
         if config.gain_tolerance > 0:
             g = brightness_gain(greys[i], greys[j], f_ij, reliable)
             if abs(g - 1.0) > config.gain_tolerance:  # a lighting or exposure change: the flow again, compensated
                 gains[(i, j)] = g
-                f_ij, reliable = pair_flow(greys[i], greys[j], homography(i, j), config.flow_fb_threshold_px, g)
+                f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px, g)
         return f_ij, reliable
+
+    def matched(i: int, j: int) -> np.ndarray:
+        """``[H, W]`` float32 frame j at frame i's brightness (as its flow saw it, clipped at 255)."""
+        g = gains[(i, j)]
+        return greys_float[j] if g == 1.0 else np.minimum(greys_float[j] * np.float32(g), np.float32(255))
 
     flow = FlowCache(compute_flow, config.flow_memory_gb * 1e9)
 
@@ -740,7 +751,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if len(rows):
             pixels = np.stack([cols, rows], 1)
             patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
-            grey_j = greys_float[j] * np.float32(gains[(i, j)])
+            grey_j = matched(i, j)
             by_flow = window_abs_difference(patches_i, grey_j, pixels + 0.5 + f_ij[rows, cols])
             by_static = static_photometric_error(patches_i, grey_j, pixels, w2c_i, w2c_j, K,
                                                  float(max_inverse_depth[i]))
@@ -775,7 +786,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if len(rows):  # believed only where no one static depth matches both frames about as well as the flows
                 pixels = np.stack([cols, rows], 1)
                 patches_i = window_patches(greys_float[i], pixels, config.static_match_window_px)
-                grey_a, grey_b = (greys_float[j] * np.float32(gains[(i, j)]) for j in (j_a, j_b))
+                grey_a, grey_b = matched(i, j_a), matched(i, j_b)
                 by_flows = 0.5 * sum(window_abs_difference(patches_i, grey, pixels + 0.5 + f[rows, cols])
                                      for grey, f in ((grey_a, f_a), (grey_b, f_b)))
                 by_static = joint_static_photometric_error(patches_i, grey_a, grey_b, pixels,
@@ -848,4 +859,5 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if config.dilation_px > 0:
         masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
-                   "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed}
+                   "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
+                   "gain_matched_pairs": sum(g != 1.0 for g in gains.values())}

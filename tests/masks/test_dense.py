@@ -497,16 +497,11 @@ def test_drop_static_explained_drops_a_region_a_static_depth_explains_and_keeps_
     assert np.array_equal(drop_static_explained(scaled, tested, better, 0.5, 0.45), scaled)
 
 
-def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
-    """A static camera over a textured wall, a bright square moving 3 px a frame: the square is found, and with
-    memory for one flow only (flows dropped and computed again) the masks are the same."""
-    from dataclasses import replace
-
-    from sc4dgs_ns.masks.dense import densify_masks
-
+def _moving_square(n: int = 8, side: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Frames ``[n, H, W, 3]`` uint8 of a static camera over a textured wall with a textured square moving 3 px a
+    frame, and its masks ``[n, H, W]`` bool."""
     rng = np.random.default_rng(0)
     wall = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 1.5)
-    n, side = 8, 16
     square = cv2.GaussianBlur(rng.uniform(0, 255, (side, side)).astype(np.float32), (0, 0), 1.5)
     rgb = np.repeat(np.repeat(wall[None, ..., None], n, 0), 3, -1)
     truth = np.zeros((n, H, W), bool)
@@ -514,7 +509,18 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
         x = 10 + 3 * i
         rgb[i, 20:20 + side, x:x + side] = square[..., None]
         truth[i, 20:20 + side, x:x + side] = True
-    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    return np.clip(rgb, 0, 255).astype(np.uint8), truth
+
+
+def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
+    """A static camera over a textured wall, a bright square moving 3 px a frame: the square is found, and with
+    memory for one flow only (flows dropped and computed again) the masks are the same."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, truth = _moving_square()
+    n = len(rgb)
     w2c = np.repeat(np.eye(4)[None], n, 0)
     config = MaskEstimatorConfig()
     args = (rgb, w2c, K, np.zeros(n), [np.zeros((0, 2))] * n)
@@ -524,3 +530,35 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
     assert iou > 0.6, iou
     assert np.array_equal(masks, little)
     assert little_stats["flows_computed"] > stats["flows_computed"]
+
+
+def test_densify_masks_matches_brightness_between_frames():
+    """The moving square under a lighting change (frames 0.8-1.2 x as bright): found with the brightness matched
+    (IoU 0.69 measured), lost without it (0.0: the wall's flow errors swamp it)."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, truth = _moving_square()
+    light = np.array([1.0, 1.0, 0.8, 0.8, 1.2, 1.2, 0.85, 0.85])
+    rgb = np.clip(rgb * light[:, None, None, None], 0, 255).astype(np.uint8)
+    n = len(rgb)
+    args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
+    masks, stats = densify_masks(*args, MaskEstimatorConfig())
+    unmatched, unmatched_stats = densify_masks(*args, replace(MaskEstimatorConfig(), gain_tolerance=0.0))
+    assert stats["gain_matched_pairs"] > 0 and unmatched_stats["gain_matched_pairs"] == 0
+    assert (masks & truth).sum() / (masks | truth).sum() > 0.5
+    assert (unmatched & truth).sum() / max((unmatched | truth).sum(), 1) < 0.3
+
+
+def test_brightness_gain_ignores_saturated_and_implausible_ratios():
+    """Half the pixels blown out in both frames (their ratio stays 1): the gain is still the change of the rest;
+    a ratio beyond 2x is no lighting change the flow could have matched: 1."""
+    rng = np.random.default_rng(0)
+    grey_j = rng.uniform(40, 180, (H, W))
+    grey_j[:, : W // 2] = 255
+    grey_i = np.clip(grey_j * 1.25, 0, 255).astype(np.uint8)
+    flow, reliable = np.zeros((H, W, 2), np.float32), np.ones((H, W), bool)
+    assert brightness_gain(grey_i, grey_j.astype(np.uint8), flow, reliable) == pytest.approx(1.25, rel=0.02)
+    dark = np.clip(grey_j * 0.3, 0, 255).astype(np.uint8)
+    assert brightness_gain(np.clip(dark * 3.0, 0, 255).astype(np.uint8), dark, flow, reliable) == 1.0
