@@ -138,6 +138,25 @@ def forward_backward_px(flow_ab: np.ndarray, flow_ba: np.ndarray) -> np.ndarray:
     return np.linalg.norm(flow_ab + warp_by_flow(flow_ba, flow_ab), axis=-1)
 
 
+def static_segment(rays: np.ndarray, R: np.ndarray, t: np.ndarray, max_inverse_depth: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a static point on each of the ``rays`` ``[P, 3]`` of camera i (``K^-1 [u, v, 1]``) can appear in
+    camera j (OpenCV ``x_j = R x_i + t``; ``R`` ``[3, 3]``, ``t`` ``[3]``): at inverse depth rho its camera-j
+    coordinates are ``base + rho t``. Returns ``base`` ``[P, 3]`` (``R`` x ray, the point at infinity), ``rho_max``
+    ``[P]`` (``max_inverse_depth``, lowered where ``t_z < 0`` so the point stays in front of camera j) and
+    ``visible`` ``[P]`` bool (the point at infinity is in front of camera j: else nothing static lands there)."""
+    base = rays @ R.T
+    rho_max = np.full(len(rays), float(max_inverse_depth))
+    if t[2] < 0:
+        rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    return base, rho_max, base[:, 2] > MIN_Z
+
+
+def pixel_rays(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Rays ``[P, 3]`` (``K^-1 [u, v, 1]``) of the pixel positions ``uv`` ``[P, 2]`` (project pixel convention)."""
+    return np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T
+
+
 def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarray, K: np.ndarray,
                            max_inverse_depth: float) -> np.ndarray:
     """Distance ``[H, W]`` (pixels in frame j) from each pixel's flow target to the segment of images a static
@@ -149,20 +168,16 @@ def background_residual_px(flow: np.ndarray, w2c_i: np.ndarray, w2c_j: np.ndarra
     """
     h, w = flow.shape[:2]
     rel = w2c_j @ np.linalg.inv(w2c_i)  # [4, 4] camera i -> camera j
-    R, t = rel[:3, :3], rel[:3, 3]
+    t = rel[:3, 3]
     uv = pixel_centres(h, w).reshape(-1, 2)  # [HW, 2]
-    x = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [HW, 3] rays of camera i
-    base = x @ R.T  # [HW, 3] R x~ (the point at infinity)
-    rho_max = np.full(len(uv), float(max_inverse_depth))
-    if t[2] < 0:  # keep the far end in front of camera j
-        rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    base, rho_max, visible = static_segment(pixel_rays(uv, K), rel[:3, :3], t, max_inverse_depth)  # [HW, 3], [HW]
     p0 = _project(base, K)  # [HW, 2]
     p1 = _project(base + rho_max[:, None] * t, K)
     y = uv + flow.reshape(-1, 2)
     d = p1 - p0
     s = np.clip(np.einsum("mi,mi->m", y - p0, d) / np.maximum(np.einsum("mi,mi->m", d, d), 1e-12), 0.0, 1.0)
     residual = np.linalg.norm(y - (p0 + s[:, None] * d), axis=1)
-    residual[base[:, 2] <= MIN_Z] = np.inf  # the pixel's ray leaves camera j's view: nothing static lands there
+    residual[~visible] = np.inf
     return residual.reshape(h, w)
 
 
@@ -186,23 +201,20 @@ def depth_consistency_px(flow_a: np.ndarray, rel_a: np.ndarray, flow_b: np.ndarr
     """
     h, w = flow_a.shape[:2]
     uv = pixel_centres(h, w).reshape(-1, 2)  # [HW, 2]
-    x = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [HW, 3] rays of camera i
+    x = pixel_rays(uv, K)  # [HW, 3] rays of camera i
     segments = []
     for flow, rel in ((flow_a, rel_a), (flow_b, rel_b)):
-        R, t = rel[:3, :3], rel[:3, 3]
-        base = x @ R.T  # [HW, 3]
+        t = rel[:3, 3]
+        base, rho_max, visible = static_segment(x, rel[:3, :3], t, max_inverse_depth)  # [HW, 3], [HW], [HW]
         bz = np.maximum(base[:, 2], MIN_Z)
         p0 = _project(base, K)  # [HW, 2] image at infinity
         # image at inverse depth rho: p0 + g(rho) D with g = rho / (bz + rho t_z) and D = (K t)_xy - t_z p0
         D = (K @ t)[:2][None] - t[2] * p0  # [HW, 2]
-        rho_max = np.full(len(uv), float(max_inverse_depth))
-        if t[2] < 0:
-            rho_max = np.minimum(rho_max, np.maximum((bz - MIN_Z) / -t[2], 0.0))
         y = uv + flow.reshape(-1, 2)
         g = np.einsum("mi,mi->m", y - p0, D) / np.maximum(np.einsum("mi,mi->m", D, D), 1e-12)
         g = np.clip(g, 0.0, rho_max / (bz + rho_max * t[2]))
         rho = g * bz / np.maximum(1.0 - g * t[2], MIN_Z)
-        segments.append((p0, D, bz, t[2], y, rho, g * np.linalg.norm(D, axis=1), base[:, 2] > MIN_Z))
+        segments.append((p0, D, bz, t[2], y, rho, g * np.linalg.norm(D, axis=1), visible))
     (p0_a, D_a, bz_a, tz_a, y_a, rho_a, par_a, in_a), (p0_b, D_b, bz_b, tz_b, y_b, rho_b, par_b, in_b) = segments
     fit = (par_a >= min_parallax_px) & (par_b >= min_parallax_px)
     if reliable is not None:
@@ -315,14 +327,10 @@ def static_photometric_error(patches_i: np.ndarray, grey_j: np.ndarray, pixels: 
         grey_j: ``[H, W]`` float32 grey frame j. w2c_i, w2c_j: ``[4, 4]`` OpenCV world-to-camera.
     """
     rel = w2c_j @ np.linalg.inv(w2c_i)  # [4, 4] camera i -> camera j
-    R, t = rel[:3, :3], rel[:3, 3]
+    t = rel[:3, 3]
     uv = pixels + 0.5  # [P, 2] pixel centres
-    base = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T @ R.T  # [P, 3] point at infinity
-    rho_max = np.full(len(uv), float(max_inverse_depth))
-    if t[2] < 0:  # keep the far end in front of camera j
-        rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
+    base, rho_max, visible = static_segment(pixel_rays(uv, K), rel[:3, :3], t, max_inverse_depth)  # [P, 3], [P]
     length = np.linalg.norm(_project(base + rho_max[:, None] * t, K) - _project(base, K), axis=1)  # [P]
-    visible = base[:, 2] > MIN_Z
     best = np.full(len(uv), np.inf)
     if not visible.any():
         return best
@@ -350,16 +358,12 @@ def joint_static_photometric_error(patches_i: np.ndarray, grey_a: np.ndarray, gr
             to camera i (OpenCV).
     """
     uv = pixels + 0.5  # [P, 2] pixel centres
-    rays = np.concatenate([uv, np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T  # [P, 3]
-    views = []
-    for rel, scale in ((rel_a, 1.0), (rel_b, ratio)):
-        base = rays @ rel[:3, :3].T  # [P, 3]
+    rays = pixel_rays(uv, K)  # [P, 3]
+    views, rho_max, visible = [], np.full(len(uv), float(max_inverse_depth)), np.ones(len(uv), bool)
+    for rel, scale in ((rel_a, 1.0), (rel_b, ratio)):  # the far end kept in front of both cameras
+        base, rho_max_view, visible_view = static_segment(rays, rel[:3, :3], scale * rel[:3, 3], max_inverse_depth)
         views.append((base, scale * rel[:3, 3]))
-    rho_max = np.full(len(uv), float(max_inverse_depth))
-    for base, t in views:
-        if t[2] < 0:  # keep the far end in front of both cameras
-            rho_max = np.minimum(rho_max, np.maximum((base[:, 2] - MIN_Z) / -t[2], 0.0))
-    visible = (views[0][0][:, 2] > MIN_Z) & (views[1][0][:, 2] > MIN_Z)
+        rho_max, visible = np.minimum(rho_max, rho_max_view), visible & visible_view
     best = np.full(len(uv), np.inf)
     if not visible.any():
         return best

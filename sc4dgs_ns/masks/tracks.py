@@ -107,7 +107,8 @@ def triangulate_tracks(point_ids: np.ndarray, points_2d: np.ndarray, num_points:
     frame, pid, uv = frame[order], pid[order], points_2d[frame[order], slot[order]].astype(np.float64)
     counts = np.bincount(pid, minlength=num_points)
     views = int(counts.max()) if len(counts) else 0
-    points, err_tri, err_far = np.full((num_points, 3), np.nan), np.full(num_points, np.nan), np.full(num_points, np.nan)
+    points = np.full((num_points, 3), np.nan)
+    err_tri, err_far = np.full(num_points, np.nan), np.full(num_points, np.nan)
     ids = np.flatnonzero(counts >= 2)
     if views < 2 or len(ids) == 0:
         return points, err_tri, err_far
