@@ -42,6 +42,12 @@ class MaskEstimatorConfig:
     sigmas of the static tracks' errors is moving."""
     min_residual_px: float = 0.5
     """Floor of the reprojection threshold (pixels)."""
+    max_misfit_fraction: float = 0.05
+    """The dense stage neither judges nor compares with a frame where more than this share of the intermediate
+    calibration's static sightings miss their points' images by 3x the flagging threshold (1: never): its pose is
+    off, and whole static objects would show as moving there. Its masks come from its neighbours along the flow.
+    (s41 distant: 11 % on the one frame whose pose was wrong; at most 1.4 % on any frame of 84 other synthetic
+    scenes.)"""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
     carry_gap_frames: int = 1
@@ -182,6 +188,8 @@ class MaskEstimatorConfig:
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",
              "must be >= 1"),
+            (_finite(self.max_misfit_fraction) and 0 < self.max_misfit_fraction <= 1, "max_misfit_fraction",
+             "must be in (0, 1] (1: off)"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),

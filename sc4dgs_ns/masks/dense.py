@@ -695,8 +695,8 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
 
 
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
-                  moving_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None
-                  ) -> tuple[np.ndarray, dict]:
+                  moving_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None,
+                  misfit: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Pixel motion masks of a video.
 
     Args:
@@ -707,6 +707,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             their frame or on a frame at most ``flow_gap_frames`` away; regions are also kept where they persist or
             have a strong residual.
         progress: optional callable called once per frame.
+        misfit: ``[N]`` bool, the frames whose calibrated pose is not trusted (:func:`sc4dgs_ns.masks.estimate.
+            misfit_shares`): their residuals are unknown (their masks come from the neighbouring frames' along the
+            flow) and no frame is compared with them.
 
     Returns:
         (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame and the share of occluded pixels).
@@ -716,6 +719,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if n < 2:
         return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
+    misfit = np.zeros(n, bool) if misfit is None else misfit
 
     def homography(i: int, j: int) -> np.ndarray | None:
         rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
@@ -770,7 +774,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         best = np.full((h, w), np.inf)
         pairs, pairs_reliable = [], []
         for j in (i - step, i + step):
-            if 0 <= j < n:
+            if 0 <= j < n and not misfit[j]:
                 f_ij, reliable = flow(i, j)
                 w2c_i, w2c_j = w2c[i], w2c[j]
                 if config.refit_translation:
@@ -807,6 +811,10 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     thresholds = []
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
     for i in range(n):
+        if misfit[i]:
+            if progress is not None:
+                progress()
+            continue
         levels, pairs = [], []
         for level, step in enumerate(steps):
             residual, reliable, pairs_step = residual_at(i, step, level < config.depth_consistency_levels)
@@ -864,4 +872,4 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
-                   "gain_matched_pairs": sum(g != 1.0 for g in gains.values())}
+                   "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum())}

@@ -173,6 +173,29 @@ def rotation_max_inverse_depths(tracks: dict, moving: np.ndarray, result: SolveR
     return np.full(len(result.w2c), settings.rotation_parallax_factor * nearest)
 
 
+def misfit_shares(tracks: dict, kept: np.ndarray, result: SolveResult, tolerance_px: float) -> np.ndarray:
+    """Per frame ``[N]``, the share of its sightings of the calibration's valid points (of the tracks ``kept`` [H'],
+    point i = track ``kept[i]``) that lie more than ``tolerance_px`` from their points' images (pinhole
+    ``result.focal_px``, ``cx``, ``cy``; NaN with fewer than 6 sightings). A robust bundle adjustment that leaves one
+    frame's pose off keeps it by treating that frame's few near points as outliers (s41 distant: 11 % on its frame 0;
+    at most 1.4 % on every frame of 84 other synthetic scenes)."""
+    point_of_track = np.full(int(tracks["num_points"]) + 1, -1, np.int64)  # index -1 (empty slot) maps to -1
+    point_of_track[kept] = np.arange(len(kept))
+    shares = np.full(len(result.w2c), np.nan)
+    for i, pose in enumerate(result.w2c):
+        ids = tracks["point_ids"][i]
+        points = point_of_track[np.where(ids >= 0, ids, -1)]
+        use = points >= 0
+        use[use] = result.point_valid[points[use]]
+        if use.sum() < 6:
+            continue
+        cam = result.points[points[use]] @ pose[:3, :3].T + pose[:3, 3]  # [S, 3]
+        image = cam[:, :2] / np.maximum(cam[:, 2:], 1e-9) * result.focal_px + [result.cx, result.cy]
+        miss = np.linalg.norm(image - tracks["points_2d"][i][use], axis=1)
+        shares[i] = float(((cam[:, 2] <= 0) | (miss > tolerance_px)).mean())
+    return shares
+
+
 def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
                 settings: MaskEstimatorConfig, threshold_px: float, progress=None) -> tuple[np.ndarray, dict]:
     """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
@@ -186,7 +209,8 @@ def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: Solve
         rho_max = max_inverse_depths(result.w2c, range_points, settings.max_inverse_depth_factor)
     moving_xy = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
                  for i in range(len(rgb))]
-    masks, stats = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress)
+    misfit = misfit_shares(tracks, kept, result, 3 * threshold_px) > settings.max_misfit_fraction
+    masks, stats = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress, misfit=misfit)
     return masks, dict(stats, range_flagged_tracks=range_flagged)
 
 

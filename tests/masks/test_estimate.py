@@ -18,7 +18,8 @@ from sc4dgs_ns.calib.solve import SolveResult
 from sc4dgs_ns.frames import load_frames
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.estimate import (calibrate_without, check_with_confident_tracks, dense_masks, drop_tracks,
-                                      estimate_masks, rotation_max_inverse_depths, static_range_points)
+                                      estimate_masks, misfit_shares, rotation_max_inverse_depths,
+                                      static_range_points)
 from sc4dgs_ns.masks.output import mask_iou
 from sc4dgs_ns.masks.tracks import epipolar_scores, reprojection_scores
 from sc4dgs_ns.synth.config import SynthConfig
@@ -108,6 +109,40 @@ def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
     assert stats["range_flagged_tracks"] == 6
     assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0-0.0001
     assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.68-0.80
+
+
+def _planes_with_static_slab(num_far: int = 120, num_slab: int = 20):
+    """:func:`_planes_tracks` with the slab's tracks static and calibrated too (only the mover's flagged)."""
+    video = planes_video()
+    tracks, _, result, _ = _planes_tracks(video, num_far=num_far, num_slab=num_slab)
+    rng = np.random.default_rng(1)  # the points _planes_tracks drew
+    far = np.concatenate([rng.uniform(-8, 8, (num_far, 2)), np.full((num_far, 1), video["background_depth"])], 1)
+    slab = np.concatenate([rng.uniform(*video["slab"], (num_slab, 2)), np.full((num_slab, 1), video["near_depth"])],
+                          1)
+    static = num_far + num_slab
+    result = replace(result, points=np.concatenate([far, slab]), point_valid=np.ones(static, bool))
+    return video, tracks, np.arange(tracks["num_points"]) >= static, result, np.arange(static)
+
+
+def test_a_frame_whose_pose_misses_its_near_points_is_misfit_and_its_mask_comes_from_its_neighbours():
+    """Frame 4's camera moved 0.3 (the slab 3 away shifts 8 px, the wall 40 away 0.6 px): 20 of its 140 static
+    sightings miss by more than 1.5 px (0 on the other frames and with the true cameras). The dense stage then
+    neither judges frame 4 nor compares with it, and still finds the mover there (IoU 0.87 measured) from the
+    neighbouring frames' masks."""
+    video, tracks, moving, result, kept = _planes_with_static_slab()
+    assert np.array_equal(misfit_shares(tracks, kept, result, 1.5), np.zeros(len(result.w2c)))
+    w2c = result.w2c.copy()
+    w2c[4, 1, 3] += 0.3
+    shifted = replace(result, w2c=w2c)
+    shares = misfit_shares(tracks, kept, shifted, 1.5)
+    assert shares[4] == pytest.approx(20 / 140) and np.all(np.delete(shares, 4) == 0)
+    masks, stats = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(), 0.5)
+    assert stats["misfit_frames"] == 1
+    mover = video["mover_masks"][4]
+    assert (masks[4] & mover).sum() / (masks[4] | mover).sum() >= 0.7
+    _, off = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(max_misfit_fraction=1.0),
+                         0.5)
+    assert off["misfit_frames"] == 0
 
 
 def test_a_rotation_calibrations_static_range_follows_its_tracks_parallax():

@@ -17,6 +17,7 @@ def test_defaults_validate():
 @pytest.mark.parametrize("field, value, flag", [
     ("flow_gap_frames", 0, "--config.masks-estimator.flow-gap-frames"),
     ("gain_tolerance", 1.0, "--config.masks-estimator.gain-tolerance"),
+    ("max_misfit_fraction", 0.0, "--config.masks-estimator.max-misfit-fraction"),
     ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
     ("residual_sigmas", float("nan"), "--config.masks-estimator.residual-sigmas"),
     ("weak_fraction", 1.5, "--config.masks-estimator.weak-fraction"),
