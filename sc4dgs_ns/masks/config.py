@@ -46,8 +46,8 @@ class MaskEstimatorConfig:
     """The dense stage neither judges nor compares with a frame where more than this share of the intermediate
     calibration's static sightings miss their points' images by 3x the flagging threshold (1: never): its pose is
     off, and whole static objects would show as moving there. Its masks come from its neighbours along the flow.
-    (s41 distant: 11 % on the one frame whose pose was wrong; at most 1.4 % on any frame of 84 other synthetic
-    scenes.)"""
+    (s41 distant: 11 % on the one frame whose pose was wrong; at most 3.1 % on any frame of 96 other scenes, DAVIS
+    included.)"""
     flow_gap_frames: int = 2
     """Dense stage: optical flow (OpenCV DIS) from each frame to the frames this far before and after it."""
     carry_gap_frames: int = 1

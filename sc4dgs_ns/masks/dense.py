@@ -468,7 +468,7 @@ def candidate_regions(scaled: np.ndarray, known: np.ndarray, min_area_px: float,
 
 
 def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], flow, config: MaskEstimatorConfig,
-                       frame_px: int) -> np.ndarray:
+                       frame_px: int, unjudged: np.ndarray | None = None) -> np.ndarray:
     """Evidence accumulated over time ``[N, H, W]`` bool: the candidate regions (:func:`candidate_regions`) of each
     frame that the flow carries onto a candidate region of the frames ``steps`` before and after it, in at least
     ``persistence_fraction`` of them (a moving object stays a candidate from frame to frame; a flow error at an
@@ -477,6 +477,7 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
     Args:
         scaled, known: ``[N, H, W]`` residual in threshold units and where it is reliable.
         flow: ``flow(i, j)`` -> ``[H, W, 2]`` flow from frame i to frame j.
+        unjudged: ``[N]`` bool, frames with no residual (misfit ones): not counted among the frames before and after.
     """
     n = len(scaled)
     out = np.zeros(scaled.shape, bool)
@@ -491,7 +492,7 @@ def persistent_regions(scaled: np.ndarray, known: np.ndarray, steps: list[int], 
         count, labels = cv2.connectedComponents(candidates[i].astype(np.uint8), connectivity=8)
         support, available = np.zeros(count), 0
         for j in [i + s for s in steps] + [i - s for s in steps]:
-            if 0 <= j < n:
+            if 0 <= j < n and not (unjudged is not None and unjudged[j]):
                 available += 1
                 carried = warp_by_flow(candidates[j].astype(np.float32), flow(i, j)) >= 0.5
                 overlap = np.bincount(labels[carried], minlength=count) / np.maximum(np.bincount(labels.ravel()), 1)
@@ -708,8 +709,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             have a strong residual.
         progress: optional callable called once per frame.
         misfit: ``[N]`` bool, the frames whose calibrated pose is not trusted (:func:`sc4dgs_ns.masks.estimate.
-            misfit_shares`): their residuals are unknown (their masks come from the neighbouring frames' along the
-            flow) and no frame is compared with them.
+            misfit_shares`): their residuals are unknown (counted as occluded in the stats), their masks are the
+            neighbouring frames' carried along the flow, and no frame is compared with them; ignored where every
+            frame is misfit.
 
     Returns:
         (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame and the share of occluded pixels).
@@ -719,7 +721,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     if n < 2:
         return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
-    misfit = np.zeros(n, bool) if misfit is None else misfit
+    misfit = np.zeros(n, bool) if misfit is None or np.all(misfit) else np.asarray(misfit, bool)
 
     def homography(i: int, j: int) -> np.ndarray | None:
         rotation = (w2c[j] @ np.linalg.inv(w2c[i]))[:3, :3]
@@ -837,7 +839,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if progress is not None:
             progress()
     erode = np.ones((5, 5), np.uint8)
-    persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w)
+    persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w, misfit)
     raw = np.zeros((n, h, w), bool)
     carry = max(1, min(config.carry_gap_frames, n - 1))
     for sweep, back in ((range(n), -carry), (range(n - 1, -1, -1), carry)):  # forward, then backward
@@ -847,6 +849,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             if 0 <= j < n and raw[j].any():
                 warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
                 carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
+            if misfit[i]:  # nothing to judge: the neighbour's mask carried here
+                raw[i] |= carried
+                continue
             nearby = np.concatenate([moving_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))]
                                     ) if config.track_seeds else np.zeros((0, 2))
             raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),

@@ -174,11 +174,14 @@ def rotation_max_inverse_depths(tracks: dict, moving: np.ndarray, result: SolveR
 
 
 def misfit_shares(tracks: dict, kept: np.ndarray, result: SolveResult, tolerance_px: float) -> np.ndarray:
-    """Per frame ``[N]``, the share of its sightings of the calibration's valid points (of the tracks ``kept`` [H'],
-    point i = track ``kept[i]``) that lie more than ``tolerance_px`` from their points' images (pinhole
-    ``result.focal_px``, ``cx``, ``cy``; NaN with fewer than 6 sightings). A robust bundle adjustment that leaves one
-    frame's pose off keeps it by treating that frame's few near points as outliers (s41 distant: 11 % on its frame 0;
-    at most 1.4 % on every frame of 84 other synthetic scenes)."""
+    """Per frame ``[N]``, the share of its sightings of the calibration's valid points (the tracks ``kept`` [H'] it
+    was solved on, point i = track ``kept[i]``) that lie more than ``tolerance_px`` from their points' images or
+    behind the camera (pinhole ``result.focal_px``, ``cx``, ``cy``; NaN, never misfit, with fewer than 6 sightings).
+    A robust bundle adjustment that leaves one frame's pose off keeps it by treating that frame's few near points as
+    outliers (s41 distant: 11 % on its frame 0; at most 3.1 % on every frame of 96 other scenes). Tracks flagged as
+    moving after that calibration count too: the flagging marks those near static tracks moving by that very misfit
+    (without them s41's frame 0 shows nothing); a mover the calibration absorbed can then mark its frames misfit,
+    whose masks come from their neighbours."""
     point_of_track = np.full(int(tracks["num_points"]) + 1, -1, np.int64)  # index -1 (empty slot) maps to -1
     point_of_track[kept] = np.arange(len(kept))
     shares = np.full(len(result.w2c), np.nan)

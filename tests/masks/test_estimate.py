@@ -127,8 +127,8 @@ def _planes_with_static_slab(num_far: int = 120, num_slab: int = 20):
 def test_a_frame_whose_pose_misses_its_near_points_is_misfit_and_its_mask_comes_from_its_neighbours():
     """Frame 4's camera moved 0.3 (the slab 3 away shifts 8 px, the wall 40 away 0.6 px): 20 of its 140 static
     sightings miss by more than 1.5 px (0 on the other frames and with the true cameras). The dense stage then
-    neither judges frame 4 nor compares with it, and still finds the mover there (IoU 0.87 measured) from the
-    neighbouring frames' masks."""
+    neither judges frame 4 nor compares with it, and still finds the mover there from the neighbouring frames'
+    masks, also without holding (IoU 0.87 and 0.86 measured)."""
     video, tracks, moving, result, kept = _planes_with_static_slab()
     assert np.array_equal(misfit_shares(tracks, kept, result, 1.5), np.zeros(len(result.w2c)))
     w2c = result.w2c.copy()
@@ -140,6 +140,8 @@ def test_a_frame_whose_pose_misses_its_near_points_is_misfit_and_its_mask_comes_
     assert stats["misfit_frames"] == 1
     mover = video["mover_masks"][4]
     assert (masks[4] & mover).sum() / (masks[4] | mover).sum() >= 0.7
+    unheld, _ = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(hold_frames=0), 0.5)
+    assert (unheld[4] & mover).sum() / (unheld[4] | mover).sum() >= 0.7  # carried from its neighbours alone
     _, off = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(max_misfit_fraction=1.0),
                          0.5)
     assert off["misfit_frames"] == 0
@@ -187,7 +189,7 @@ def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkey
               "points_2d": uv.astype(np.float32), "num_points": num}
     seen = {}
 
-    def fake_densify(rgb, w2c, K, max_inverse_depth, moving_xy, config, progress=None):
+    def fake_densify(rgb, w2c, K, max_inverse_depth, moving_xy, config, progress=None, misfit=None):
         seen["rho"] = max_inverse_depth
         return np.zeros(rgb.shape[:3], bool), {}
 
