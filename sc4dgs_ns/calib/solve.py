@@ -406,6 +406,23 @@ def choose_fit(fits: list[ModelFit], tie_fraction: float, share_margin: float) -
     return preferred_fit(near_best(fits, tie_fraction), share_margin)
 
 
+def parallax_floor_warning(fits: list[ModelFit], best: ModelFit, var_px2: float, config: SolverConfig) -> str:
+    """A warning when a translating fit that the parallax floor (``config.min_parallax_sigmas``) kept from being
+    chosen scored lower than the chosen ``best`` fit: the translation may be real but too weak against the noise
+    estimate (small images, distant backgrounds), and nothing else would tell the user; else "". ``var_px2`` is the
+    noise variance the fits were scored with (pixels^2)."""
+    if config.motion != "auto" or best.name == "translating":
+        return ""
+    floor = config.min_parallax_sigmas * np.sqrt(var_px2)
+    rejected = [f for f in fits if f.name == "translating" and f.parallax_px < floor and f.score < best.score]
+    if not rejected:
+        return ""
+    r = min(rejected, key=lambda f: f.score)
+    return (f"a translating fit scored lower than the chosen {best.name} model ({r.score:.0f} vs {best.score:.0f}) "
+            f"but explains only {r.parallax_px:.2f} px of parallax, under the {config.min_parallax_sigmas:.0f}-noise-"
+            f"sigma floor ({floor:.2f} px): if the camera moves, compare with --config.solver.motion translating")
+
+
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
     """Self-calibrate cameras, one focal and the H points from observations (default mode).
 
@@ -481,6 +498,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         warning = (f"{ranked[0].name} and {ranked[1].name} score within {config.close_score_fraction:.0%} "
                    f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous, {best.name} kept as "
                    "the simpler model; check the result or force a model with --config.solver.motion")
+    warning = "; ".join(w for w in (warning, parallax_floor_warning(fits, best, var, config)) if w)
     share = float(best.inlier.mean())
     if share < config.min_inlier_share:
         warning = "; ".join(w for w in (warning, (

@@ -113,6 +113,26 @@ def test_a_near_tie_goes_to_the_simpler_model():
     assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02, 0.05).score == 9_990.0
 
 
+def test_a_better_scoring_translating_fit_under_the_parallax_floor_is_reported():
+    """s43 orbit distant at 160 px (varied seed 43): the incremental translating fit scored 12821 against the
+    rotation's 12980 but explained 5.82 px of parallax, under the floor (6.62 px), so the rotation was chosen with
+    nothing said (ATE 16 % against 2 % when translating is forced)."""
+    from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
+
+    def fit(name, score, parallax=0.0):
+        return ModelFit(name, "", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1), 0.0, 1.0, 1.0, 1,
+                        score=score, parallax_px=parallax)
+
+    config, var = SolverConfig(), 0.0662 ** 2  # floor 100 sigmas = 6.62 px
+    rotation, weak = fit("rotation", 12_980.0), fit("translating", 12_821.0, parallax=5.82)
+    message = parallax_floor_warning([rotation, weak, fit("translating", 13_767.0, 10.06)], rotation, var, config)
+    assert "12821 vs 12980" in message and "5.82 px" in message and "6.62 px" in message
+    assert "--config.solver.motion translating" in message
+    assert parallax_floor_warning([rotation, fit("translating", 13_000.0, 5.82)], rotation, var, config) == ""
+    assert parallax_floor_warning([rotation, fit("translating", 12_821.0, 7.0)], rotation, var, config) == ""
+    assert parallax_floor_warning([rotation, weak], rotation, var, SolverConfig(motion="rotation")) == ""
+
+
 def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observations():
     """s27 orbit distant without masks: an incremental translating fit that called 14 % of the observations
     outliers beat, by 0.6 % of the score, one that kept 99.7 %, and the masks took the static scene for moving.
