@@ -406,20 +406,25 @@ def choose_fit(fits: list[ModelFit], tie_fraction: float, share_margin: float) -
     return preferred_fit(near_best(fits, tie_fraction), share_margin)
 
 
-def parallax_floor_warning(fits: list[ModelFit], best: ModelFit, var_px2: float, config: SolverConfig) -> str:
-    """A warning when a translating fit that the parallax floor (``config.min_parallax_sigmas``) kept from being
-    chosen scored lower than the chosen ``best`` fit: the translation may be real but too weak against the noise
-    estimate (small images, distant backgrounds), and nothing else would tell the user; else "". ``var_px2`` is the
-    noise variance the fits were scored with (pixels^2)."""
+def parallax_floor_warning(fits: list[ModelFit], best: ModelFit, var_px2: float, config: SolverConfig,
+                           near_fraction: float = 0.75) -> str:
+    """A warning when a translating fit scored lower than the chosen ``best`` fit and the parallax floor
+    (``config.min_parallax_sigmas``) kept it out narrowly, its parallax reaching ``near_fraction`` of the floor: the
+    translation may be real but weak against the noise estimate (small images, distant backgrounds), and nothing
+    else would tell the user; else "". ``var_px2`` is the noise variance the fits were scored with (pixels^2).
+    Measured: s43 orbit distant 160 px (rotation chosen, ATE 16 % against 2 % with the translating model forced)
+    0.88 of the floor, DAVIS bmx-trees with its given masks 0.97; hand-held rotations and tripod pans, where the
+    rotation model is right, 0.04-0.62 (six rendered hand-held rotations, five scenes of projected tracks)."""
     if config.motion != "auto" or best.name == "translating":
         return ""
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
-    rejected = [f for f in fits if f.name == "translating" and f.parallax_px < floor and f.score < best.score]
+    rejected = [f for f in fits if f.name == "translating" and near_fraction * floor <= f.parallax_px < floor
+                and f.score < best.score]
     if not rejected:
         return ""
     r = min(rejected, key=lambda f: f.score)
     return (f"a translating fit scored lower than the chosen {best.name} model ({r.score:.0f} vs {best.score:.0f}) "
-            f"but explains only {r.parallax_px:.2f} px of parallax, under the {config.min_parallax_sigmas:.0f}-noise-"
+            f"but explains {r.parallax_px:.2f} px of parallax, just under the {config.min_parallax_sigmas:.0f}-noise-"
             f"sigma floor ({floor:.2f} px): if the camera moves, compare with --config.solver.motion translating")
 
 

@@ -113,10 +113,11 @@ def test_a_near_tie_goes_to_the_simpler_model():
     assert choose_fit([fit("translating", 9_990.0), translating, fit("rotation", 10_500.0)], 0.02, 0.05).score == 9_990.0
 
 
-def test_a_better_scoring_translating_fit_under_the_parallax_floor_is_reported():
+def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_reported():
     """s43 orbit distant at 160 px (varied seed 43): the incremental translating fit scored 12821 against the
-    rotation's 12980 but explained 5.82 px of parallax, under the floor (6.62 px), so the rotation was chosen with
-    nothing said (ATE 16 % against 2 % when translating is forced)."""
+    rotation's 12980 but explained 5.82 px of parallax, just under the floor (6.62 px), so the rotation was chosen
+    with nothing said (ATE 16 % against 2 % when translating is forced). A hand-held rotation's translating fit also
+    scores lower, but with far less parallax than the floor: no warning."""
     from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
 
     def fit(name, score, parallax=0.0):
@@ -131,6 +132,9 @@ def test_a_better_scoring_translating_fit_under_the_parallax_floor_is_reported()
     assert parallax_floor_warning([rotation, fit("translating", 13_000.0, 5.82)], rotation, var, config) == ""
     assert parallax_floor_warning([rotation, fit("translating", 12_821.0, 7.0)], rotation, var, config) == ""
     assert parallax_floor_warning([rotation, weak], rotation, var, SolverConfig(motion="rotation")) == ""
+    hand_held = fit("rotation", 29_530.0)  # s43 rotate room 320 px: 1.35 px of parallax against a 2.18 px floor
+    assert parallax_floor_warning([hand_held, fit("translating", 24_271.0, 1.35)], hand_held, 0.0218 ** 2,
+                                  config) == ""
 
 
 def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observations():
