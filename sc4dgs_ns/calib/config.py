@@ -92,6 +92,10 @@ class SolverConfig:
     """A translating fit may be chosen only when the parallax it explains (90th percentile over its points) reaches
     this many noise sigmas: below it, track drift under a pure rotation (measured 30-35 sigmas on rendered pans)
     could be explaining it."""
+    parallax_warning_fraction: float = 0.75
+    """Warn when a translating fit that scored lower than the chosen model was kept out by the parallax floor with
+    a parallax of at least this fraction of it: a close call (s43 orbit distant 160 px 0.88, DAVIS bmx-trees 0.97;
+    hand-held rotations and pans 0.04-0.62). 1 turns the warning off."""
     close_score_fraction: float = 0.02
     """Two models whose scores differ by less than this fraction of the best score are a near tie: the simpler one
     (static, then rotation, then translating) is kept and a warning says so; between two fits of one model, see
@@ -156,6 +160,8 @@ class SolverConfig:
             (_finite(self.outlier_sigmas) and self.outlier_sigmas > 0, "outlier_sigmas", "must be > 0"),
             (_finite(self.min_parallax_sigmas) and self.min_parallax_sigmas >= 0, "min_parallax_sigmas",
              "must be >= 0"),
+            (_finite(self.parallax_warning_fraction) and 0 <= self.parallax_warning_fraction <= 1,
+             "parallax_warning_fraction", "must be in [0, 1]"),
             (_finite(self.close_score_fraction) and self.close_score_fraction >= 0, "close_score_fraction",
              "must be >= 0"),
             (_finite(self.tie_inlier_share_margin) and 0 <= self.tie_inlier_share_margin <= 1,

@@ -156,8 +156,10 @@ def _solve_keyframes(obs: Observations, width: int, height: int, config: SolverC
     key_result = solve(sub, width, height, replace(config, max_keyframes=0))
     timings = {f"keyframes/{k}": v for k, v in key_result.timings_s.items()}
     timings["keyframes"] = time.perf_counter() - tic
+    warning = f"on the keyframes: {key_result.warning}" if key_result.warning else ""
     if key_result.motion == "static":
-        return _static_result(obs, width, height, config, _track_motion_px(obs), timings)
+        return _static_result(obs, width, height, config, _track_motion_px(obs), timings,
+                              models=key_result.models, warning=warning)
     tic = time.perf_counter()
     R, t = np.repeat(np.eye(3)[None], n, 0), np.zeros((n, 3))
     R[keys], t[keys] = key_result.w2c[:, :3, :3], key_result.w2c[:, :3, 3]
@@ -187,7 +189,8 @@ def _solve_keyframes(obs: Observations, width: int, height: int, config: SolverC
                        cy=rec.cy, points=np.where(valid[:, None], rec.points, 0.0), point_valid=valid,
                        obs_error_px=err, obs_inlier=inlier, motion=key_result.motion,
                        message=f"{key_result.message}; {len(keys)} keyframes of {n}, the rest registered on them",
-                       timings_s=timings, hypotheses=key_result.hypotheses)
+                       timings_s=timings, hypotheses=key_result.hypotheses, models=key_result.models,
+                       warning=warning)
 
 
 @dataclass(eq=False)
@@ -407,25 +410,27 @@ def choose_fit(fits: list[ModelFit], tie_fraction: float, share_margin: float) -
 
 
 def parallax_floor_warning(fits: list[ModelFit], best: ModelFit, var_px2: float, config: SolverConfig,
-                           near_fraction: float = 0.75) -> str:
-    """A warning when a translating fit scored lower than the chosen ``best`` fit and the parallax floor
-    (``config.min_parallax_sigmas``) kept it out narrowly, its parallax reaching ``near_fraction`` of the floor: the
-    translation may be real but weak against the noise estimate (small images, distant backgrounds), and nothing
-    else would tell the user; else "". ``var_px2`` is the noise variance the fits were scored with (pixels^2).
-    Measured: s43 orbit distant 160 px (rotation chosen, ATE 16 % against 2 % with the translating model forced)
-    0.88 of the floor, DAVIS bmx-trees with its given masks 0.97; hand-held rotations and tripod pans, where the
-    rotation model is right, 0.04-0.62 (six rendered hand-held rotations, five scenes of projected tracks)."""
+                           num_frames: int) -> str:
+    """A warning when a translating fit scored lower than the chosen ``best`` fit, registered all ``num_frames``
+    frames, and was kept out only by the parallax floor (``config.min_parallax_sigmas``), narrowly: its parallax
+    reaches ``config.parallax_warning_fraction`` of the floor. The translation may be real but weak against the
+    noise estimate (small images, distant backgrounds), and nothing else would tell the user; else "". ``var_px2``
+    is the noise variance the fits were scored with (pixels^2). Measured: s43 orbit distant 160 px (rotation chosen,
+    ATE 16 % against 2 % with the translating model forced) 0.88 of the floor, DAVIS bmx-trees with its given masks
+    0.97; hand-held rotations and tripod pans, where the rotation model is right, 0.04-0.62 (six rendered hand-held
+    rotations, five scenes of projected tracks)."""
     if config.motion != "auto" or best.name == "translating":
         return ""
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
-    rejected = [f for f in fits if f.name == "translating" and near_fraction * floor <= f.parallax_px < floor
-                and f.score < best.score]
+    rejected = [f for f in fits if f.name == "translating" and f.frames_explained == num_frames
+                and config.parallax_warning_fraction * floor <= f.parallax_px < floor and f.score < best.score]
     if not rejected:
         return ""
     r = min(rejected, key=lambda f: f.score)
     return (f"a translating fit scored lower than the chosen {best.name} model ({r.score:.0f} vs {best.score:.0f}) "
-            f"but explains {r.parallax_px:.2f} px of parallax, just under the {config.min_parallax_sigmas:.0f}-noise-"
-            f"sigma floor ({floor:.2f} px): if the camera moves, compare with --config.solver.motion translating")
+            f"but was not eligible: its parallax, {r.parallax_px:.2f} px, is {100 * r.parallax_px / floor:.0f} % of the "
+            f"{config.min_parallax_sigmas:.0f}-noise-sigma floor ({floor:.2f} px); if the camera moves, compare with "
+            "--config.solver.motion translating")
 
 
 def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> SolveResult:
@@ -503,7 +508,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         warning = (f"{ranked[0].name} and {ranked[1].name} score within {config.close_score_fraction:.0%} "
                    f"({ranked[0].score:.0f} vs {ranked[1].score:.0f}): the motion is ambiguous, {best.name} kept as "
                    "the simpler model; check the result or force a model with --config.solver.motion")
-    warning = "; ".join(w for w in (warning, parallax_floor_warning(fits, best, var, config)) if w)
+    warning = "; ".join(w for w in (warning, parallax_floor_warning(fits, best, var, config, n)) if w)
     share = float(best.inlier.mean())
     if share < config.min_inlier_share:
         warning = "; ".join(w for w in (warning, (

@@ -63,6 +63,7 @@ def test_long_video_keyframe_strategy_registers_every_frame():
     obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
     result = solve(obs, st.width, st.height, SolverConfig(max_keyframes=20))
     assert "20 keyframes of 60" in result.message
+    assert {f["model"] for f in result.models} == {"static", "rotation", "translating"}  # the keyframes' fits
     names, times = [f"{i}.png" for i in range(60)], np.linspace(0, 1, 60)
     pred = camera_set(result.w2c, result.focal_px, result.cx, result.cy, st.width, st.height, names, times)
     ref = camera_set(st.w2c, st.focal_px, st.width / 2, st.height / 2, st.width, st.height, names, times)
@@ -115,26 +116,34 @@ def test_a_near_tie_goes_to_the_simpler_model():
 
 def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_reported():
     """s43 orbit distant at 160 px (varied seed 43): the incremental translating fit scored 12821 against the
-    rotation's 12980 but explained 5.82 px of parallax, just under the floor (6.62 px), so the rotation was chosen
+    rotation's 12980 but explained 5.82 px of parallax, 88 % of the floor (6.62 px), so the rotation was chosen
     with nothing said (ATE 16 % against 2 % when translating is forced). A hand-held rotation's translating fit also
     scores lower, but with far less parallax than the floor: no warning."""
     from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
 
-    def fit(name, score, parallax=0.0):
+    def fit(name, score, parallax=0.0, frames=30):
         return ModelFit(name, "", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1), 0.0, 1.0, 1.0, 1,
-                        score=score, parallax_px=parallax)
+                        score=score, parallax_px=parallax, frames_explained=frames)
 
     config, var = SolverConfig(), 0.0662 ** 2  # floor 100 sigmas = 6.62 px
+
+    def warning(fits, best, cfg=config, variance=var):
+        return parallax_floor_warning(fits, best, variance, cfg, num_frames=30)
+
     rotation, weak = fit("rotation", 12_980.0), fit("translating", 12_821.0, parallax=5.82)
-    message = parallax_floor_warning([rotation, weak, fit("translating", 13_767.0, 10.06)], rotation, var, config)
-    assert "12821 vs 12980" in message and "5.82 px" in message and "6.62 px" in message
+    message = warning([rotation, weak, fit("translating", 13_767.0, 10.06)], rotation)
+    assert "12821 vs 12980" in message and "5.82 px, is 88 %" in message and "(6.62 px)" in message
     assert "--config.solver.motion translating" in message
-    assert parallax_floor_warning([rotation, fit("translating", 13_000.0, 5.82)], rotation, var, config) == ""
-    assert parallax_floor_warning([rotation, fit("translating", 12_821.0, 7.0)], rotation, var, config) == ""
-    assert parallax_floor_warning([rotation, weak], rotation, var, SolverConfig(motion="rotation")) == ""
+    assert warning([rotation, fit("translating", 13_000.0, 5.82)], rotation) == ""  # scored higher
+    assert warning([rotation, fit("translating", 12_821.0, 7.0)], rotation) == ""  # eligible: over the floor
+    assert warning([rotation, fit("translating", 12_821.0, 5.82, frames=28)], rotation) == ""  # lost 2 frames
+    assert warning([rotation, weak], rotation, SolverConfig(motion="rotation")) == ""  # forced
+    assert warning([rotation, weak], rotation, SolverConfig(parallax_warning_fraction=1.0)) == ""  # off
+    assert warning([weak, rotation], fit("translating", 12_500.0, 9.0)) == ""  # translating chosen
+    assert warning([rotation, fit("translating", 12_821.0, 0.76 * 6.62)], rotation) != ""  # just over 3/4 of the floor
+    assert warning([rotation, fit("translating", 12_821.0, 0.74 * 6.62)], rotation) == ""
     hand_held = fit("rotation", 29_530.0)  # s43 rotate room 320 px: 1.35 px of parallax against a 2.18 px floor
-    assert parallax_floor_warning([hand_held, fit("translating", 24_271.0, 1.35)], hand_held, 0.0218 ** 2,
-                                  config) == ""
+    assert warning([hand_held, fit("translating", 24_271.0, 1.35)], hand_held, variance=0.0218 ** 2) == ""
 
 
 def test_a_near_tie_within_one_model_goes_to_the_fit_that_keeps_more_observations():
