@@ -96,6 +96,10 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
+    flow_finest_scale: int = 1
+    """Last pyramid level of the dense flow (OpenCV DIS): 1 (the medium preset's) computes it at half resolution,
+    0 at full resolution, about twice the flow time. 0 keeps the flow of thin near structures that 1 drags towards
+    the background (a pole in the distant layout: 0.46-0.58 px off at 1, 0.13-0.16 at 0; RESULTS, issue 10)."""
     flow_memory_gb: float = 2.0
     """Memory kept for the flows between frame pairs (about 8 a frame, 4.7 MB each at 960x540): beyond it the least
     recently used are dropped and computed again when needed (slower, the same masks)."""
@@ -184,6 +188,7 @@ class MaskEstimatorConfig:
         checks = [
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
+            (0 <= self.flow_finest_scale <= 4, "flow_finest_scale", "must be in 0-4 (1: half resolution)"),
             (_finite(self.confident_quantile) and 0 <= self.confident_quantile < 1, "confident_quantile",
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",

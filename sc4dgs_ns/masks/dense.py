@@ -42,10 +42,12 @@ def grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
-def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
+def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 1) -> np.ndarray:
     """Optical flow ``[H, W, 2]`` (pixels, x then y) from ``grey_a`` to ``grey_b`` ``[H, W]`` uint8 (OpenCV DIS,
-    medium preset)."""
+    medium preset), its last pyramid level ``finest_scale`` (the preset's 1: half resolution, upsampled; 0: full
+    resolution, about twice the time, and thin near structures keep their own flow)."""
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    dis.setFinestScale(finest_scale)
     return dis.calc(grey_a, grey_b, None)
 
 
@@ -72,14 +74,15 @@ def brightness_gain(grey_i: np.ndarray, grey_j: np.ndarray, flow: np.ndarray, re
 
 
 def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float,
-              gain: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+              gain: float = 1.0, finest_scale: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Flow ``[H, W, 2]`` from frame i to frame j and where it is reliable ``[H, W]`` bool (forward-backward
     consistent, landing inside frame j).
 
     With ``homography`` ``[3, 3]`` (project pixels of i -> j, e.g. the camera rotation's ``K R K^-1``) frame j is
     first warped onto frame i by it, so that the flow only has to find what the rotation does not explain (smaller
     displacements, more accurate flow), and the flow returned is the composition. Frame j's values are scaled by
-    ``gain`` first (e.g. :func:`brightness_gain`: the flow's refinement assumes constant brightness).
+    ``gain`` first (e.g. :func:`brightness_gain`: the flow's refinement assumes constant brightness). ``finest_scale``
+    as in :func:`dense_flow`.
     """
     h, w = grey_i.shape
     H_cv = np.eye(3) if homography is None else PIXEL_TO_OPENCV @ homography @ np.linalg.inv(PIXEL_TO_OPENCV)
@@ -87,8 +90,8 @@ def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | N
         grey_j = np.clip(np.rint(grey_j.astype(np.float32) * gain), 0, 255).astype(np.uint8)
     warped = grey_j if homography is None else cv2.warpPerspective(
         grey_j, H_cv, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-    residual_flow = dense_flow(grey_i, warped)  # [H, W, 2] in frame i's coordinates
-    reliable = forward_backward_px(residual_flow, dense_flow(warped, grey_i)) <= fb_threshold_px
+    residual_flow = dense_flow(grey_i, warped, finest_scale)  # [H, W, 2] in frame i's coordinates
+    reliable = forward_backward_px(residual_flow, dense_flow(warped, grey_i, finest_scale)) <= fb_threshold_px
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     start = np.stack([gx + residual_flow[..., 0], gy + residual_flow[..., 1], np.ones_like(gx)], -1) @ H_cv.T
     target = start[..., :2] / np.where(np.abs(start[..., 2:]) < 1e-12, 1e-12, start[..., 2:])  # [H, W, 2]
@@ -731,13 +734,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
         homography_ij = homography(i, j)
-        f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px)
+        f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px,
+                                   finest_scale=config.flow_finest_scale)
         gains[(i, j)] = 1.0
         if config.gain_tolerance > 0:
             g = brightness_gain(greys[i], greys[j], f_ij, reliable)
             if abs(g - 1.0) > config.gain_tolerance:  # a lighting or exposure change: the flow again, compensated
                 gains[(i, j)] = g
-                f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px, g)
+                f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px, g,
+                                           config.flow_finest_scale)
         return f_ij, reliable
 
     def matched(i: int, j: int) -> np.ndarray:

@@ -176,6 +176,33 @@ def test_brightness_gain_undoes_a_lighting_change_before_the_flow(change):
     assert brightness_gain(grey_i, grey_j, flow, np.zeros((H, W), bool)) == 1.0  # nothing reliable: no gain
 
 
+def test_full_resolution_flow_keeps_a_thin_bar_apart_from_the_background():
+    """An 8 px textured bar moving 4 px in front of a background moving 1 px (the distant layout's near pole, where
+    the half-resolution flow drags the bar towards the background: RESULTS, issue 10). At ``finest_scale`` 0 the
+    bar's flow is much closer to its motion, and the background's stays exact at both."""
+    rng = np.random.default_rng(0)
+
+    def texture(shape, sigma):
+        t = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), sigma)
+        return cv2.normalize(t, None, 20, 235, cv2.NORM_MINMAX)
+
+    background, bar = texture((H, W + 20), 2.0), texture((H, 8), 1.5)
+
+    def frame(background_shift: int, bar_x: int) -> np.ndarray:
+        image = background[:, 10 - background_shift: 10 - background_shift + W].copy()
+        image[:, bar_x: bar_x + 8] = bar
+        return image.astype(np.uint8)
+
+    grey_i, grey_j = frame(0, 30), frame(1, 34)  # background +1 px, bar +4 px
+    bar_error, background_error = {}, {}
+    for scale in (1, 0):
+        flow, _ = pair_flow(grey_i, grey_j, None, 1.0, finest_scale=scale)
+        bar_error[scale] = float(np.median(np.abs(flow[5:-5, 31:37, 0] - 4.0)))
+        background_error[scale] = float(np.median(np.abs(flow[5:-5, 55:W - 5, 0] - 1.0)))
+    assert bar_error[0] < 0.25 * bar_error[1] and bar_error[1] > 0.3  # measured 0.06 px against 0.49 px
+    assert max(background_error.values()) < 0.05
+
+
 def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
     """A red disc on a striped background; masks 2 px too large or too small (as the flow blurs an outline, less
     than half the band): GrabCut brings them back to the disc."""
