@@ -1,0 +1,225 @@
+"""The motion-mask tuning and check panel (issue 10), in parallel, with variants of the estimator's settings
+compared on the same scenes in one run.
+
+Scenes: the tuning panel (``--tuning-seeds``: the six kinds of bench_masks.py at 240x180, 30 frames, supersample 1)
+and the varied draw (``--varied-seeds``: size, frames, texture, focal, noise, lighting and object count drawn per
+seed and kind, :func:`bench_masks.varied_config`). Every variant (``--variant NAME:key=value,...``, keys of
+``MaskEstimatorConfig``; ``main`` = the defaults) estimates each scene's masks with its given masks hidden; the
+row is the IoU against the given masks. With ``--calibrate`` each variant runs the whole pipeline instead (masks
+estimated, then SPE and calibration with them) and each scene is also calibrated once with its given masks: the
+row adds both calibrations' focal and ATE errors against the generator's cameras (Sim3-aligned) and whether the
+estimated-mask errors are within 1.5x of the given-mask ones.
+
+    .venv/bin/python bench/bench_mask_panel.py --workers 2 --tuning-seeds 0 --varied-seeds 43 \\
+        --variant main --variant full_flow:flow_finest_scale=0 --out /tmp/panel.jsonl
+
+Rows are appended to ``--out`` (JSON lines) as they finish; the summary (mean IoU, scenes at IoU >= 0.7, and with
+--calibrate the calibrations within 1.5x) is printed per variant and panel.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per worker, before numpy and OpenCV start their pools
+
+import argparse
+import json
+import multiprocessing
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_masks import SYNTHETIC, varied_config  # noqa: E402
+
+PASS_IOU = 0.7
+CALIBRATION_FACTOR = 1.5
+
+
+def scene_configs(tuning_seeds: list[int], varied_seeds: list[int]) -> list[tuple[str, object]]:
+    """(name, SynthConfig) of every panel scene."""
+    from sc4dgs_ns.synth.config import SynthConfig
+
+    scenes = []
+    for seed in tuning_seeds:
+        for preset, layout, path in SYNTHETIC:
+            name = f"t{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "")
+            scenes.append((name, SynthConfig(preset=preset, layout=layout, object_path=path, width=240, height=180,
+                                             num_frames=30, supersample=1, seed=seed)))
+    for seed in varied_seeds:
+        for preset, layout, path in SYNTHETIC:
+            config, suffix = varied_config(preset, layout, path, seed)
+            scenes.append((f"v{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "") + suffix, config))
+    return scenes
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``NAME[:key=value,...]`` -> (name, {key: value}) with values typed like the MaskEstimatorConfig field."""
+    from sc4dgs_ns.masks.config import MaskEstimatorConfig
+
+    name, _, assignments = text.partition(":")
+    defaults = MaskEstimatorConfig()
+    settings = {}
+    for item in filter(None, assignments.split(",")):
+        key, _, value = item.partition("=")
+        if not hasattr(defaults, key):
+            raise SystemExit(f"--variant {text}: MaskEstimatorConfig has no setting {key!r}")
+        kind = type(getattr(defaults, key))
+        settings[key] = (value.lower() in ("1", "true")) if kind is bool else kind(value)
+    return name, settings
+
+
+def generate(job: tuple[str, object, str]) -> str:
+    from sc4dgs_ns.synth.generate import generate_scene
+
+    name, config, root = job
+    scene = Path(root) / name
+    if not (scene / "gt_transforms.json").exists():
+        partial = Path(root) / f".{name}.partial"
+        shutil.rmtree(partial, ignore_errors=True)
+        generate_scene(config, partial, show_progress=False)
+        partial.rename(scene)
+    return name
+
+
+def _read_masks(folder: Path) -> np.ndarray:
+    import cv2
+
+    return np.stack([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0 for p in sorted(folder.glob("*.png"))])
+
+
+def _gt_errors(transforms: Path, scene: Path) -> tuple[float, float]:
+    """(focal error %, ATE % of the extent) of a calibration against the generator's cameras."""
+    from sc4dgs_ns.calib.metrics import camera_metrics, read_cameras
+
+    m = camera_metrics(read_cameras(transforms), read_cameras(scene / "gt_transforms.json"))
+    return 100 * m.focal_relative_error, 100 * m.ate_relative
+
+
+def run_task(job: tuple[str, str, dict, str, bool]) -> dict:
+    """One (scene, variant): the row."""
+    from sc4dgs_ns.calib.config import CalibrationConfig
+    from sc4dgs_ns.calib.pipeline import calibrate_scene
+    from sc4dgs_ns.frames import load_frames
+    from sc4dgs_ns.masks.config import MaskEstimatorConfig
+    from sc4dgs_ns.masks.estimate import estimate_masks
+    from sc4dgs_ns.masks.output import mask_iou
+
+    name, variant, settings, root, calibrate = job
+    scene = Path(root) / name
+    given_masks = _read_masks(scene / "masks")
+    config = CalibrationConfig(use_cache=False, masks_estimator=MaskEstimatorConfig(**settings))
+    tic = time.perf_counter()
+    row = {"scene": name, "variant": variant}
+    if not calibrate:
+        masks = estimate_masks(load_frames(scene / "images"), config).masks
+    else:
+        work = Path(root) / ".work" / variant / name
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.copytree(scene / "images", work / "images")
+        est = calibrate_scene(work, None, config, progress=False)
+        masks = _read_masks(work / "sc4dgs" / "masks")
+        row["focal_err_pct_est"], row["ate_pct_est"] = _gt_errors(est.transforms_path, scene)
+        row["motion_est"] = est.motion
+        shutil.rmtree(work, ignore_errors=True)
+    row.update(iou=mask_iou(masks, given_masks), est_pct=100 * float(masks.mean()),
+               given_pct=100 * float(given_masks.mean()), seconds=time.perf_counter() - tic)
+    return row
+
+
+def given_calibration(job: tuple[str, str]) -> dict:
+    """The scene calibrated with its given masks: its errors against the generator's cameras."""
+    from sc4dgs_ns.calib.config import CalibrationConfig
+    from sc4dgs_ns.calib.pipeline import calibrate_scene
+
+    name, root = job
+    scene = Path(root) / name
+    out = Path(root) / ".work" / "given" / name
+    shutil.rmtree(out, ignore_errors=True)
+    given = calibrate_scene(scene, out, CalibrationConfig(use_cache=False, masks="given"), progress=False)
+    focal, ate = _gt_errors(given.transforms_path, scene)
+    return {"scene": name, "focal_err_pct_given": focal, "ate_pct_given": ate, "motion_given": given.motion}
+
+
+def summarise(rows: list[dict], given: dict[str, dict]) -> list[str]:
+    """One line per (variant, panel)."""
+    lines = []
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        for panel, prefix in (("tuning", "t"), ("varied", "v")):
+            mine = [r for r in rows if r["variant"] == variant and r["scene"].startswith(prefix)]
+            if not mine:
+                continue
+            iou = np.array([r["iou"] for r in mine])
+            line = (f"{variant:>16s} {panel}: {len(mine)} scenes, mean IoU {iou.mean():.4f}, "
+                    f"{int((iou >= PASS_IOU).sum())} >= {PASS_IOU}")
+            calibrated = [r for r in mine if "focal_err_pct_est" in r and r["scene"] in given]
+            if calibrated:
+                within = sum(within_factor(r, given[r["scene"]]) for r in calibrated)
+                line += f", calibration within {CALIBRATION_FACTOR}x {within}/{len(calibrated)}"
+            lines.append(line)
+    return lines
+
+
+def within_factor(row: dict, given: dict) -> bool:
+    """Both the focal and the ATE error with the estimated masks within 1.5x of those with the given ones."""
+    return (row["focal_err_pct_est"] <= CALIBRATION_FACTOR * given["focal_err_pct_given"]
+            and row["ate_pct_est"] <= CALIBRATION_FACTOR * given["ate_pct_given"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tuning-seeds", type=int, nargs="*", default=list(range(8)))
+    parser.add_argument("--varied-seeds", type=int, nargs="*", default=list(range(41, 47)))
+    parser.add_argument("--variant", action="append", default=None, metavar="NAME[:key=value,...]",
+                        help="estimator settings to compare (repeatable; default: main, the defaults)")
+    parser.add_argument("--calibrate", action="store_true",
+                        help="the whole pipeline per variant, and a given-mask calibration per scene")
+    parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
+    parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
+    parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_mask_panel"))
+    parser.add_argument("--out", type=Path, default=None, help="JSON lines, one row per (scene, variant)")
+    args = parser.parse_args()
+    variants = [parse_variant(v) for v in (args.variant or ["main"])]
+    scenes = [(n, c) for n, c in scene_configs(args.tuning_seeds, args.varied_seeds)
+              if not args.only or any(o in n for o in args.only)]
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    root = str(args.workdir)
+    out = open(args.out, "a") if args.out else None
+
+    def emit(row: dict) -> None:
+        print(json.dumps(row), flush=True)
+        if out:
+            out.write(json.dumps(row) + "\n")
+            out.flush()
+
+    context = multiprocessing.get_context("spawn")
+    pool = context.Pool(args.workers)
+    tic = time.perf_counter()
+    for _ in pool.imap_unordered(generate, [(n, c, root) for n, c in scenes]):
+        pass
+    print(f"generated {len(scenes)} scenes in {time.perf_counter() - tic:.0f} s", flush=True)
+    given: dict[str, dict] = {}
+    jobs = [(n, name, settings, root, args.calibrate) for n, _ in scenes for name, settings in variants]
+    rows: list[dict] = []
+    pending = [pool.apply_async(given_calibration, ((n, root),)) for n, _ in scenes] if args.calibrate else []
+    for row in pool.imap_unordered(run_task, jobs):
+        rows.append(row)
+        emit(row)
+    for result in pending:
+        row = result.get()
+        given[row["scene"]] = row
+        emit(row)
+    pool.close()  # let the workers exit (terminating them mid-teardown makes glog print a stack)
+    pool.join()
+    for line in summarise(rows, given):
+        print(line)
+        if out:
+            out.write(json.dumps({"summary": line}) + "\n")
+
+
+if __name__ == "__main__":
+    main()
