@@ -81,8 +81,7 @@ class SolverConfig:
     max_incremental_starts: int = 3
     """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
-    """Stop trying translating starts once two screen to focals this close (relative; 0: try every start, a start
-    within 1 % of an earlier one skipped)."""
+    """Stop trying translating starts once two screen to focals this close (relative)."""
     motion: Literal["auto", "static", "rotation", "translating"] = "auto"
     """Camera model: auto fits static, rotation-only and translating models to all frames and keeps the lowest
     robust BIC-like score (every model tried is listed in calibration.json); the others force that model."""
@@ -154,8 +153,8 @@ class SolverConfig:
             (len(factors) >= 1 and _finite(*factors) and all(f > 0 for f in factors), "focal_factors",
              "give at least one factor > 0 (e.g. 0.6 1.2 2.4): without one the focal is not searched"),
             (self.max_incremental_starts >= 0, "max_incremental_starts", "must be >= 0"),
-            (_finite(self.screen_focal_agreement) and self.screen_focal_agreement >= 0, "screen_focal_agreement",
-             "must be >= 0 (0: try every start)"),
+            (_finite(self.screen_focal_agreement) and self.screen_focal_agreement > 0, "screen_focal_agreement",
+             "must be > 0"),
             (self.motion in ("auto", "static", "rotation", "translating"), "motion",
              "must be auto, static, rotation or translating"),
             (_finite(self.outlier_sigmas) and self.outlier_sigmas > 0, "outlier_sigmas", "must be > 0"),

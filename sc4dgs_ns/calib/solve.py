@@ -315,7 +315,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
     that reaches planar or distant scenes under translation, where a homography also explains two views), then
     incremental reconstructions from its focal and the focal hypotheses (at most ``config.max_incremental_starts``)
-    until one screens to a focal already found (``config.screen_focal_agreement`` 0: every start)."""
+    until one screens to a focal already found."""
     fits: list[ModelFit] = []
     if rotation is not None:
         tic = time.perf_counter()
@@ -325,8 +325,6 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                                      "and depths freed", rotation.focal_px))
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
-    if config.screen_focal_agreement == 0:  # every start, each focal once
-        focals = [f for i, f in enumerate(focals) if all(abs(f - g) >= 0.01 * g for g in focals[:i])]
     for focal0 in focals[: config.max_incremental_starts]:
         tic = time.perf_counter()
         out = initialise_incremental(obs, focal0, cx, cy, config.incremental)

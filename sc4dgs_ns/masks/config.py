@@ -37,12 +37,6 @@ class MaskEstimatorConfig:
     the less confident tracks then bend the cameras, as a moving object does before a plane, whose homography
     leaves the two-view screening nothing to flag (measured: 0.89-1.38 on scenes the first calibration gets right,
     4.8 and 6.4 where it does not)."""
-    intermediate_focal_starts: int = 0
-    """The intermediate calibrations try this many incremental translating starts, every one (the freed
-    rotation-only fit's focal, the homography's and the rotation model's, then --config.solver.focal-factors x
-    width), instead of stopping once two agree (0: the solver's own rule). A mover's tracks can leave two wrong
-    starts agreeing (s43 facade: focal 102.7 px, 245.2 with every start; the given masks' calibration 241.4,
-    ground truth 244.8)."""
     residual_sigmas: float = 5.0
     """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
     sigmas of the static tracks' errors is moving."""
@@ -199,7 +193,6 @@ class MaskEstimatorConfig:
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",
              "must be >= 1"),
-            (self.intermediate_focal_starts >= 0, "intermediate_focal_starts", "must be >= 0 (0: the solver's rule)"),
             (_finite(self.max_misfit_fraction) and 0 < self.max_misfit_fraction <= 1, "max_misfit_fraction",
              "must be in (0, 1] (1: off)"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),

@@ -88,19 +88,6 @@ def test_every_model_is_scored_and_a_model_can_be_forced():
         solve(obs, st.width, st.height, SolverConfig(motion="dolly"))
 
 
-def test_agreement_zero_tries_every_distinct_translating_start():
-    st = make_tracks("orbit", 24, seed=1)
-    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
-    early = solve(obs, st.width, st.height, SolverConfig())
-    every = solve(obs, st.width, st.height, SolverConfig(screen_focal_agreement=0.0, max_incremental_starts=8))
-    starts = [h["focal_init"] for h in every.hypotheses if h["model"] == "translating"][1:]  # after the freed fit
-    # the freed fit's focal, the homography's and the rotation model's (when distinct), the three focal factors
-    assert len(starts) >= len(SolverConfig().focal_factors) + 1
-    assert all(abs(a - b) >= 0.01 * b for i, a in enumerate(starts) for b in starts[:i])
-    assert len(every.hypotheses) > len(early.hypotheses)
-    assert abs(every.focal_px - st.focal_px) < 0.01 * st.focal_px
-
-
 def test_model_score_counts_parameters_and_caps_outliers():
     from sc4dgs_ns.calib.solve import ModelFit, num_model_params, score_fits
 

@@ -20,7 +20,6 @@ def test_defaults_validate():
     ("max_misfit_fraction", 0.0, "--config.masks-estimator.max-misfit-fraction"),
     ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
     ("flow_finest_scale", -1, "--config.masks-estimator.flow-finest-scale"),
-    ("intermediate_focal_starts", -1, "--config.masks-estimator.intermediate-focal-starts"),
     ("residual_sigmas", float("nan"), "--config.masks-estimator.residual-sigmas"),
     ("weak_fraction", 1.5, "--config.masks-estimator.weak-fraction"),
     ("max_inverse_depth_factor", 0.5, "--config.masks-estimator.max-inverse-depth-factor"),
