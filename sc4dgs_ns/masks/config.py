@@ -96,10 +96,12 @@ class MaskEstimatorConfig:
     """... at most this fraction of the image diagonal away."""
     flow_fb_threshold_px: float = 1.0
     """Flow forward-backward mismatch above which a pixel is occluded (no vote)."""
-    flow_finest_scale: int = 1
-    """Last pyramid level of the dense flow (OpenCV DIS): 1 (the medium preset's) computes it at half resolution,
-    0 at full resolution, about twice the flow time. 0 keeps the flow of thin near structures that 1 drags towards
-    the background (a pole in the distant layout: 0.46-0.58 px off at 1, 0.13-0.16 at 0; RESULTS, issue 10)."""
+    flow_finest_scale: int = 0
+    """Last pyramid level of the dense flow (OpenCV DIS): 0 computes it at full resolution; 1 (the medium preset's)
+    at half resolution, upsampled, in about half the flow time (the dense stage takes 1.47x as long at 0 on DAVIS),
+    and drags the flow of thin near structures towards the background (a pole in the distant layout: 0.46-0.58 px
+    off at 1, 0.13-0.16 at 0). Mean mask IoU at 0 against 1: tuning panel 0.961 vs 0.940, varied seeds 41-46 0.737
+    vs 0.679 (RESULTS, issue 10)."""
     flow_memory_gb: float = 2.0
     """Memory kept for the flows between frame pairs (about 8 a frame, 4.7 MB each at 960x540): beyond it the least
     recently used are dropped and computed again when needed (slower, the same masks)."""

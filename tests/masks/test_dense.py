@@ -561,7 +561,8 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
 
 def test_densify_masks_matches_brightness_between_frames():
     """The moving square under a lighting change (frames 0.8-1.2 x as bright): found with the brightness matched
-    (IoU 0.69 measured), lost without it (0.0: the wall's flow errors swamp it)."""
+    (IoU 0.84 measured with the default full-resolution flow, 0.69 with the half-resolution one), worse without it
+    (0.66; 0.0 with the half-resolution flow, whose errors on the wall swamp it)."""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
@@ -571,11 +572,17 @@ def test_densify_masks_matches_brightness_between_frames():
     rgb = np.clip(rgb * light[:, None, None, None], 0, 255).astype(np.uint8)
     n = len(rgb)
     args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
+
+    def iou(masks: np.ndarray) -> float:
+        return (masks & truth).sum() / max((masks | truth).sum(), 1)
+
     masks, stats = densify_masks(*args, MaskEstimatorConfig())
     unmatched, unmatched_stats = densify_masks(*args, replace(MaskEstimatorConfig(), gain_tolerance=0.0))
     assert stats["gain_matched_pairs"] > 0 and unmatched_stats["gain_matched_pairs"] == 0
-    assert (masks & truth).sum() / (masks | truth).sum() > 0.5
-    assert (unmatched & truth).sum() / max((unmatched | truth).sum(), 1) < 0.3
+    assert iou(masks) > 0.75 and iou(unmatched) < iou(masks) - 0.1
+    coarse = replace(MaskEstimatorConfig(), flow_finest_scale=1)
+    assert iou(densify_masks(*args, coarse)[0]) > 0.5
+    assert iou(densify_masks(*args, replace(coarse, gain_tolerance=0.0))[0]) < 0.3
 
 
 def test_brightness_gain_ignores_saturated_and_implausible_ratios():
