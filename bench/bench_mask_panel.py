@@ -11,7 +11,7 @@ row adds both calibrations' focal and ATE errors against the generator's cameras
 estimated-mask errors are within 1.5x of the given-mask ones.
 
     .venv/bin/python bench/bench_mask_panel.py --workers 2 --tuning-seeds 0 --varied-seeds 43 \\
-        --variant main --variant full_flow:flow_finest_scale=0 --out /tmp/panel.jsonl
+        --variant main --variant half_flow:flow_finest_scale=1 --out /tmp/panel.jsonl
 
 Rows are appended to ``--out`` (JSON lines) as they finish; the summary (mean IoU, scenes at IoU >= 0.7, and with
 --calibrate the calibrations within 1.5x) is printed per variant and panel.
