@@ -1,14 +1,17 @@
 """The motion-mask tuning and check panel (issue 10), in parallel, with variants of the estimator's settings
 compared on the same scenes in one run.
 
-Scenes: the tuning panel (``--tuning-seeds``: the six kinds of bench_masks.py at 240x180, 30 frames, supersample 1)
+Scenes: the tuning panel (``--tuning-seeds``, none when given empty: the six kinds of bench_masks.py at 240x180, 30 frames, supersample 1)
 and the varied draw (``--varied-seeds``: size, frames, texture, focal, noise, lighting and object count drawn per
 seed and kind, :func:`bench_masks.varied_config`). Every variant (``--variant NAME:key=value,...``, keys of
 ``MaskEstimatorConfig``; ``main`` = the defaults) estimates each scene's masks with its given masks hidden; the
 row is the IoU against the given masks. With ``--calibrate`` each variant runs the whole pipeline instead (masks
 estimated, then SPE and calibration with them) and each scene is also calibrated once with its given masks: the
 row adds both calibrations' focal and ATE errors against the generator's cameras (Sim3-aligned) and whether the
-estimated-mask errors are within 1.5x of the given-mask ones.
+estimated-mask errors are within 1.5x of the given-mask ones: strictly (``strict``, the count of the earlier
+RESULTS entries) and with the slack of tests/masks/test_estimate.py (``test rule``: + 0.5 percentage points on the
+focal, + 0.25 on the ATE, the ATE only where the given-mask calibration is translating; the test's rotation term is
+not computed here).
 
     .venv/bin/python bench/bench_mask_panel.py --workers 2 --tuning-seeds 0 --varied-seeds 43 \\
         --variant main --variant half_flow:flow_finest_scale=1 --out /tmp/panel.jsonl
@@ -30,27 +33,33 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_masks import SYNTHETIC, varied_config  # noqa: E402
 
+if TYPE_CHECKING:
+    from sc4dgs_ns.synth.config import SynthConfig
+
 PASS_IOU = 0.7
 CALIBRATION_FACTOR = 1.5
+SLACK_PCT = {"focal": 0.5, "ate": 0.25}
+"""The slack of tests/masks/test_estimate.py (its SLACK, in percentage points)."""
 
 
-def scene_configs(tuning_seeds: list[int], varied_seeds: list[int]) -> list[tuple[str, object]]:
+def scene_configs(tuning_seeds: list[int], varied_seeds: list[int]) -> list[tuple[str, SynthConfig]]:
     """(name, SynthConfig) of every panel scene."""
     from sc4dgs_ns.synth.config import SynthConfig
 
     scenes = []
-    for seed in tuning_seeds:
+    for seed in dict.fromkeys(tuning_seeds):
         for preset, layout, path in SYNTHETIC:
             name = f"t{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "")
             scenes.append((name, SynthConfig(preset=preset, layout=layout, object_path=path, width=240, height=180,
                                              num_frames=30, supersample=1, seed=seed)))
-    for seed in varied_seeds:
+    for seed in dict.fromkeys(varied_seeds):
         for preset, layout, path in SYNTHETIC:
             config, suffix = varied_config(preset, layout, path, seed)
             scenes.append((f"v{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "") + suffix, config))
@@ -69,24 +78,25 @@ def parse_variant(text: str) -> tuple[str, dict]:
         if not hasattr(defaults, key):
             raise SystemExit(f"--variant {text}: MaskEstimatorConfig has no setting {key!r}")
         kind = type(getattr(defaults, key))
+        if kind is bool and value.lower() not in ("0", "1", "false", "true"):
+            raise SystemExit(f"--variant {text}: {key} takes 0, 1, false or true")
         settings[key] = (value.lower() in ("1", "true")) if kind is bool else kind(value)
     return name, settings
 
 
-def generate(job: tuple[str, object, str]) -> str:
+def generate(job: tuple[str, SynthConfig, str]) -> str:
+    """Render the scene ``name`` into ``root`` unless it is there (generate_scene writes it whole or not at all)."""
     from sc4dgs_ns.synth.generate import generate_scene
 
     name, config, root = job
     scene = Path(root) / name
     if not (scene / "gt_transforms.json").exists():
-        partial = Path(root) / f".{name}.partial"
-        shutil.rmtree(partial, ignore_errors=True)
-        generate_scene(config, partial, show_progress=False)
-        partial.rename(scene)
+        generate_scene(config, scene, show_progress=False)
     return name
 
 
 def _read_masks(folder: Path) -> np.ndarray:
+    """The PNG masks [N, H, W] bool of ``folder`` in name order (non-zero = moving)."""
     import cv2
 
     return np.stack([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0 for p in sorted(folder.glob("*.png"))])
@@ -118,7 +128,7 @@ def run_task(job: tuple[str, str, dict, str, bool]) -> dict:
     if not calibrate:
         masks = estimate_masks(load_frames(scene / "images"), config).masks
     else:
-        work = Path(root) / ".work" / variant / name
+        work = Path(root) / ".work" / f"variant-{variant}" / name
         shutil.rmtree(work, ignore_errors=True)
         shutil.copytree(scene / "images", work / "images")
         est = calibrate_scene(work, None, config, progress=False)
@@ -129,6 +139,11 @@ def run_task(job: tuple[str, str, dict, str, bool]) -> dict:
     row.update(iou=mask_iou(masks, given_masks), est_pct=100 * float(masks.mean()),
                given_pct=100 * float(given_masks.mean()), seconds=time.perf_counter() - tic)
     return row
+
+
+def run_any(job: tuple) -> dict:
+    """A panel job: ("given", scene, root) or ("variant", scene, variant, settings, root, calibrate)."""
+    return given_calibration(job[1:]) if job[0] == "given" else run_task(job[1:])
 
 
 def given_calibration(job: tuple[str, str]) -> dict:
@@ -158,16 +173,22 @@ def summarise(rows: list[dict], given: dict[str, dict]) -> list[str]:
                     f"{int((iou >= PASS_IOU).sum())} >= {PASS_IOU}")
             calibrated = [r for r in mine if "focal_err_pct_est" in r and r["scene"] in given]
             if calibrated:
-                within = sum(within_factor(r, given[r["scene"]]) for r in calibrated)
-                line += f", calibration within {CALIBRATION_FACTOR}x {within}/{len(calibrated)}"
+                strict = sum(within_factor(r, given[r["scene"]], slack=False) for r in calibrated)
+                rule = sum(within_factor(r, given[r["scene"]], slack=True) for r in calibrated)
+                line += (f", calibration within {CALIBRATION_FACTOR}x {strict}/{len(calibrated)} strict, "
+                         f"{rule}/{len(calibrated)} by the test rule")
             lines.append(line)
     return lines
 
 
-def within_factor(row: dict, given: dict) -> bool:
-    """Both the focal and the ATE error with the estimated masks within 1.5x of those with the given ones."""
-    return (row["focal_err_pct_est"] <= CALIBRATION_FACTOR * given["focal_err_pct_given"]
-            and row["ate_pct_est"] <= CALIBRATION_FACTOR * given["ate_pct_given"])
+def within_factor(row: dict, given: dict, slack: bool) -> bool:
+    """The focal and the ATE error with the estimated masks within 1.5x of those with the given ones; with ``slack``
+    the rule of tests/masks/test_estimate.py (:data:`SLACK_PCT` added, the ATE only under a translating given-mask
+    calibration). A NaN error (no extent to measure the ATE in) fails the strict rule."""
+    focal_limit = CALIBRATION_FACTOR * given["focal_err_pct_given"] + (SLACK_PCT["focal"] if slack else 0.0)
+    ate_limit = CALIBRATION_FACTOR * given["ate_pct_given"] + (SLACK_PCT["ate"] if slack else 0.0)
+    ate_counts = not slack or given["motion_given"] == "translating"
+    return bool(row["focal_err_pct_est"] <= focal_limit and (not ate_counts or row["ate_pct_est"] <= ate_limit))
 
 
 def main() -> None:
@@ -184,42 +205,40 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="JSON lines, one row per (scene, variant)")
     args = parser.parse_args()
     variants = [parse_variant(v) for v in (args.variant or ["main"])]
+    names = [name for name, _ in variants]
+    if len(set(names)) < len(names) or "given" in names:
+        raise SystemExit("--variant: names must differ from each other and from 'given'")
     scenes = [(n, c) for n, c in scene_configs(args.tuning_seeds, args.varied_seeds)
               if not args.only or any(o in n for o in args.only)]
     args.workdir.mkdir(parents=True, exist_ok=True)
     root = str(args.workdir)
-    out = open(args.out, "a") if args.out else None
-
-    def emit(row: dict) -> None:
-        print(json.dumps(row), flush=True)
-        if out:
+    with open(args.out, "a") if args.out else open(os.devnull, "w") as out:
+        def emit(row: dict) -> None:
+            print(json.dumps(row), flush=True)
             out.write(json.dumps(row) + "\n")
             out.flush()
 
-    context = multiprocessing.get_context("spawn")
-    pool = context.Pool(args.workers)
-    tic = time.perf_counter()
-    for _ in pool.imap_unordered(generate, [(n, c, root) for n, c in scenes]):
-        pass
-    print(f"generated {len(scenes)} scenes in {time.perf_counter() - tic:.0f} s", flush=True)
-    given: dict[str, dict] = {}
-    jobs = [(n, name, settings, root, args.calibrate) for n, _ in scenes for name, settings in variants]
-    rows: list[dict] = []
-    pending = [pool.apply_async(given_calibration, ((n, root),)) for n, _ in scenes] if args.calibrate else []
-    for row in pool.imap_unordered(run_task, jobs):
-        rows.append(row)
-        emit(row)
-    for result in pending:
-        row = result.get()
-        given[row["scene"]] = row
-        emit(row)
-    pool.close()  # let the workers exit (terminating them mid-teardown makes glog print a stack)
-    pool.join()
-    for line in summarise(rows, given):
-        print(line)
-        if out:
+        pool = multiprocessing.get_context("spawn").Pool(args.workers)
+        tic = time.perf_counter()
+        for _ in pool.imap_unordered(generate, [(n, c, root) for n, c in scenes]):
+            pass
+        print(f"generated {len(scenes)} scenes in {time.perf_counter() - tic:.0f} s", flush=True)
+        # the given-mask calibrations first: each row is written as soon as it is done
+        jobs = [("given", n, root) for n, _ in scenes] if args.calibrate else []
+        jobs += [("variant", n, name, settings, root, args.calibrate) for n, _ in scenes for name, settings in variants]
+        rows: list[dict] = []
+        given: dict[str, dict] = {}
+        for row in pool.imap_unordered(run_any, jobs):
+            if "variant" in row:
+                rows.append(row)
+            else:
+                given[row["scene"]] = row
+            emit(row)
+        pool.close()  # let the workers exit (terminating them mid-teardown makes glog print a stack)
+        pool.join()
+        for line in summarise(rows, given):
+            print(line)
             out.write(json.dumps({"summary": line}) + "\n")
-
 
 if __name__ == "__main__":
     main()

@@ -4,7 +4,7 @@
 # run; rows land in $OUT/panel.jsonl as they finish. PANEL_ARGS overrides the scenes and variants.
 export PYTHONUNBUFFERED=1 PYTHONPATH=$PWD OMP_NUM_THREADS=1
 LOG=$OUT/main.log
-{ nproc; python3 -c "import cv2, numpy, scipy; print('cv2', cv2.__version__, 'numpy', numpy.__version__, 'scipy', scipy.__version__)"; } | tee -a "$LOG"
+{ nproc; python3 -c "import cv2, numpy, scipy, rich; print('cv2', cv2.__version__, 'numpy', numpy.__version__, 'scipy', scipy.__version__)"; } | tee -a "$LOG"
 timeout ${PANEL_LIMIT_S:-560} python3 bench/bench_mask_panel.py --workers $(nproc) --workdir /tmp/mask_panel \
   --out "$OUT/panel.jsonl" ${PANEL_ARGS:-} >> "$LOG" 2>&1
 echo "panel rc $?" | tee -a "$LOG"

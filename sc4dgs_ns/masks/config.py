@@ -190,7 +190,7 @@ class MaskEstimatorConfig:
         checks = [
             (self.epipolar_gap_frames >= 1, "epipolar_gap_frames", "must be >= 1"),
             (self.calibration_rounds >= 1, "calibration_rounds", "must be >= 1"),
-            (0 <= self.flow_finest_scale <= 4, "flow_finest_scale", "must be in 0-4 (1: half resolution)"),
+            (0 <= self.flow_finest_scale <= 4, "flow_finest_scale", "must be in 0-4 (0: full resolution; 1: half)"),
             (_finite(self.confident_quantile) and 0 <= self.confident_quantile < 1, "confident_quantile",
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",

@@ -42,10 +42,11 @@ def grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
-def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 1) -> np.ndarray:
+def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 0) -> np.ndarray:
     """Optical flow ``[H, W, 2]`` (pixels, x then y) from ``grey_a`` to ``grey_b`` ``[H, W]`` uint8 (OpenCV DIS,
-    medium preset), its last pyramid level ``finest_scale`` (the preset's 1: half resolution, upsampled; 0: full
-    resolution, about twice the time, and thin near structures keep their own flow)."""
+    medium preset), its last pyramid level ``finest_scale`` (0, the default of
+    :attr:`MaskEstimatorConfig.flow_finest_scale`: full resolution, where thin near structures keep their own flow;
+    the preset's 1: half resolution, upsampled, in about half the time)."""
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     dis.setFinestScale(finest_scale)
     return dis.calc(grey_a, grey_b, None)
@@ -74,7 +75,7 @@ def brightness_gain(grey_i: np.ndarray, grey_j: np.ndarray, flow: np.ndarray, re
 
 
 def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float,
-              gain: float = 1.0, finest_scale: int = 1) -> tuple[np.ndarray, np.ndarray]:
+              gain: float = 1.0, finest_scale: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Flow ``[H, W, 2]`` from frame i to frame j and where it is reliable ``[H, W]`` bool (forward-backward
     consistent, landing inside frame j).
 

@@ -160,8 +160,8 @@ def test_persistent_regions_keep_what_moves_on_and_drop_flicker():
 @pytest.mark.parametrize("change", [0.8, 1.2])
 def test_brightness_gain_undoes_a_lighting_change_before_the_flow(change):
     """A smooth texture moved by (2, 1) px and made ``change`` x as bright: the gain read from the flow without it
-    is 1 / change (2 %), and the flow with it is closer to the true motion (measured 0.024 px mean error vs
-    0.050-0.055 px without)."""
+    is 1 / change (2 %), and the flow with it is closer to the true motion (measured with the default
+    full-resolution flow: 0.011-0.015 px mean error vs 0.12-0.14 px without; half resolution: 0.024 vs 0.051-0.055)."""
     rng = np.random.default_rng(0)
     big = cv2.GaussianBlur(rng.uniform(0, 255, (H + 20, W + 20)).astype(np.float32), (0, 0), 3)
     big = (big - big.min()) / (big.max() - big.min()) * 200 + 30
