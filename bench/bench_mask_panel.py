@@ -203,6 +203,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_mask_panel"))
     parser.add_argument("--out", type=Path, default=None, help="JSON lines, one row per (scene, variant)")
+    parser.add_argument("--given-rows", type=Path, default=None,
+                        help="an earlier --out whose given-mask calibrations are reused (they do not depend on the "
+                             "estimator's settings): the scenes found there are not calibrated with their masks again")
     args = parser.parse_args()
     variants = [parse_variant(v) for v in (args.variant or ["main"])]
     names = [name for name, _ in variants]
@@ -210,6 +213,12 @@ def main() -> None:
         raise SystemExit("--variant: names must differ from each other and from 'given'")
     scenes = [(n, c) for n, c in scene_configs(args.tuning_seeds, args.varied_seeds)
               if not args.only or any(o in n for o in args.only)]
+    given: dict[str, dict] = {}
+    if args.given_rows:
+        if not args.given_rows.is_file():
+            raise SystemExit(f"--given-rows {args.given_rows}: no such file; give an earlier --out of --calibrate")
+        with open(args.given_rows) as f:
+            given = {r["scene"]: r for r in map(json.loads, f) if "focal_err_pct_given" in r}
     args.workdir.mkdir(parents=True, exist_ok=True)
     root = str(args.workdir)
     with open(args.out, "a") if args.out else open(os.devnull, "w") as out:
@@ -224,10 +233,9 @@ def main() -> None:
             pass
         print(f"generated {len(scenes)} scenes in {time.perf_counter() - tic:.0f} s", flush=True)
         # the given-mask calibrations first: each row is written as soon as it is done
-        jobs = [("given", n, root) for n, _ in scenes] if args.calibrate else []
+        jobs = [("given", n, root) for n, _ in scenes if n not in given] if args.calibrate else []
         jobs += [("variant", n, name, settings, root, args.calibrate) for n, _ in scenes for name, settings in variants]
         rows: list[dict] = []
-        given: dict[str, dict] = {}
         for row in pool.imap_unordered(run_any, jobs):
             if "variant" in row:
                 rows.append(row)

@@ -82,6 +82,18 @@ class SolverConfig:
     """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
     """Stop trying translating starts once two screen to focals this close (relative)."""
+    extra_translating_starts: int = 0
+    """After the starts that rule tries, try up to this many more incremental starts from the focals not yet tried
+    (each distinct one once; 0: none). An extra start's fit is eligible only where its inlier share is at least
+    that of the lowest-scoring earlier translating fit less extra_start_share_margin: the score caps what each
+    outlier costs, so a fit that gives up structure can score lowest. The motion-mask estimation's intermediate
+    calibrations use --config.masks-estimator.intermediate-extra-starts."""
+    extra_start_share_margin: float = 0.05
+    """See extra_translating_starts."""
+    extra_starts_below_share: float = 0.75
+    """The extra starts are tried only where the lowest-scoring earlier translating fit keeps less than this share
+    of the observations as inliers (1: always): a sign that those starts went wrong (s43 facade without masks: 64 %,
+    at focal 128 px against 244.8)."""
     motion: Literal["auto", "static", "rotation", "translating"] = "auto"
     """Camera model: auto fits static, rotation-only and translating models to all frames and keeps the lowest
     robust BIC-like score (every model tried is listed in calibration.json); the others force that model."""
@@ -153,6 +165,11 @@ class SolverConfig:
             (len(factors) >= 1 and _finite(*factors) and all(f > 0 for f in factors), "focal_factors",
              "give at least one factor > 0 (e.g. 0.6 1.2 2.4): without one the focal is not searched"),
             (self.max_incremental_starts >= 0, "max_incremental_starts", "must be >= 0"),
+            (self.extra_translating_starts >= 0, "extra_translating_starts", "must be >= 0 (0: none)"),
+            (_finite(self.extra_start_share_margin) and 0 <= self.extra_start_share_margin <= 1,
+             "extra_start_share_margin", "must be in [0, 1]"),
+            (_finite(self.extra_starts_below_share) and 0 <= self.extra_starts_below_share <= 1,
+             "extra_starts_below_share", "must be in [0, 1] (1: always)"),
             (_finite(self.screen_focal_agreement) and self.screen_focal_agreement > 0, "screen_focal_agreement",
              "must be > 0"),
             (self.motion in ("auto", "static", "rotation", "translating"), "motion",

@@ -211,6 +211,7 @@ class ModelFit:
     residual_term: float = float("nan")
     parallax_px: float = 0.0  # 90th percentile over its points of the parallax its cameras see (pixels)
     frames_explained: int = 0  # frames with at least SolverConfig.min_frame_inliers inlier observations
+    extra: bool = False  # from an extra start (SolverConfig.extra_translating_starts)
     note: str = ""
 
     def summary(self) -> dict:
@@ -218,7 +219,8 @@ class ModelFit:
                 "penalty": self.score - self.residual_term, "num_params": self.num_params, "cost": self.cost,
                 "focal_init": self.focal_init, "focal_px": self.focal_px, "inlier_share": float(self.inlier.mean()),
                 "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0,
-                "parallax_px": self.parallax_px, "frames_explained": self.frames_explained, "note": self.note}
+                "parallax_px": self.parallax_px, "frames_explained": self.frames_explained, "extra": self.extra,
+                "note": self.note}
 
 
 def num_model_params(name: str, num_frames: int, num_points: int) -> int:
@@ -315,7 +317,9 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
     that reaches planar or distant scenes under translation, where a homography also explains two views), then
     incremental reconstructions from its focal and the focal hypotheses (at most ``config.max_incremental_starts``)
-    until one screens to a focal already found."""
+    until one screens to a focal already found; then, where the lowest-scoring of these keeps less than
+    ``config.extra_starts_below_share`` of the observations, up to ``config.extra_translating_starts`` from the
+    focals not yet tried (``extra``)."""
     fits: list[ModelFit] = []
     if rotation is not None:
         tic = time.perf_counter()
@@ -325,21 +329,48 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                                      "and depths freed", rotation.focal_px))
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
+    tried: list[float] = []
     for focal0 in focals[: config.max_incremental_starts]:
-        tic = time.perf_counter()
-        out = initialise_incremental(obs, focal0, cx, cy, config.incremental)
-        timings["initialise"] = timings.get("initialise", 0.0) + time.perf_counter() - tic
-        if out is None:
+        tried.append(focal0)
+        fit = _incremental_fit(obs, focal0, cx, cy, config, timings)
+        if fit is None:
             continue
-        rec, _, valid, _ = out
-        tic = time.perf_counter()
-        fit = _fit_translating(rec, valid, obs, config, "incremental (essential matrix, PnP)", focal0)
-        timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         agrees = any(abs(fit.focal_px - f.focal_px) < config.screen_focal_agreement * f.focal_px for f in fits)
         fits.append(fit)
         if agrees:
             break
+    extra = 0
+    if fits and config.extra_translating_starts:  # score the fits so far: is the best one poor?
+        score_fits(fits, config.outlier_sigmas)
+        if float(min(fits, key=lambda f: f.score).inlier.mean()) >= config.extra_starts_below_share:
+            return fits
+    for focal0 in focals:
+        if extra >= config.extra_translating_starts:
+            break
+        if any(abs(focal0 - f) < 0.01 * f for f in tried):
+            continue
+        tried.append(focal0)
+        extra += 1
+        fit = _incremental_fit(obs, focal0, cx, cy, config, timings)
+        if fit is not None:
+            fit.extra = True
+            fits.append(fit)
     return fits
+
+
+def _incremental_fit(obs: Observations, focal0: float, cx: float, cy: float, config: SolverConfig,
+                     timings: dict) -> ModelFit | None:
+    """The screened translating fit of an incremental reconstruction from ``focal0`` (None when none starts)."""
+    tic = time.perf_counter()
+    out = initialise_incremental(obs, focal0, cx, cy, config.incremental)
+    timings["initialise"] = timings.get("initialise", 0.0) + time.perf_counter() - tic
+    if out is None:
+        return None
+    rec, _, valid, _ = out
+    tic = time.perf_counter()
+    fit = _fit_translating(rec, valid, obs, config, "incremental (essential matrix, PnP)", focal0)
+    timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
+    return fit
 
 
 def frames_explained(fit: ModelFit, obs: Observations, min_inliers: int) -> int:
@@ -362,8 +393,16 @@ def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig, obs: O
       scale-free). Tracks drift by tens of sigmas over their length under a pure rotation (LK on rotating,
       perspective-distorted patches), and a translating model absorbs that drift into depths and small
       translations; below that parallax the rotation model, whose final adjustment still frees regularised
-      translations, is the better-conditioned estimate."""
+      translations, is the better-conditioned estimate;
+    * a translating fit from an extra start (``extra``) must keep an inlier share of at least the lowest-scoring
+      earlier translating fit's less ``config.extra_start_share_margin`` (t2 orbit distant without masks: two extra
+      starts kept 83-84 % of the observations, against 98.5 %, and scored lowest by giving up the near structure;
+      a room with a large mover: the earlier fits that leave the mover out keep 89 %, and an extra one that bends
+      the cameras to it 98.8 %, scoring higher)."""
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)
+    regular = [f for f in fits if f.name == "translating" and not f.extra]
+    share_floor = (float(min(regular, key=lambda f: f.score).inlier.mean()) - config.extra_start_share_margin
+                   if regular else 0.0)
     for f in fits:
         f.note = ""
         f.frames_explained = frames_explained(f, obs, config.min_frame_inliers)
@@ -373,6 +412,9 @@ def _eligible(fits: list[ModelFit], var_px2: float, config: SolverConfig, obs: O
         if f.name == "translating" and f.parallax_px < floor:
             f.note = (f"not eligible: parallax {f.parallax_px:.2f} px < {config.min_parallax_sigmas:.0f} noise "
                       f"sigmas ({floor:.2f} px)")
+        elif f.extra and float(f.inlier.mean()) < share_floor:
+            f.note = (f"not eligible: an extra start keeping {f.inlier.mean():.1%} of the observations, under "
+                      f"{share_floor:.1%} ({config.extra_start_share_margin:.0%} below the best earlier start)")
         elif lost:
             f.note = (f"not eligible: {lost} frame(s) keep fewer than {config.min_frame_inliers} inlier "
                       "observations")
@@ -489,6 +531,7 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
         tic = time.perf_counter()
         refined = _fit_translating(top.rec, top.valid, obs, config, top.init, top.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
+        refined.extra = top.extra
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         fits = [refined if f is top else f for f in fits]
         var = score_fits(fits, config.outlier_sigmas)

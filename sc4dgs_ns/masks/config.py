@@ -37,6 +37,14 @@ class MaskEstimatorConfig:
     the less confident tracks then bend the cameras, as a moving object does before a plane, whose homography
     leaves the two-view screening nothing to flag (measured: 0.89-1.38 on scenes the first calibration gets right,
     4.8 and 6.4 where it does not)."""
+    intermediate_extra_starts: int = 6
+    """Where the translating starts tried until two agree fit poorly (--config.solver.extra-starts-below-share), the
+    intermediate calibrations try up to this many more (every focal not yet tried: the rotation model's, the
+    homography's, --config.solver.focal-factors x width; --config.solver.extra-translating-starts; 0: none, as the
+    final calibration). A mover's tracks can leave two wrong starts agreeing (s43 facade: 99.8 px, ground truth
+    244.8; 243.2 with the extra starts)."""
+    intermediate_share_margin: float = 0.05
+    """The intermediate calibrations' --config.solver.extra-start-share-margin."""
     residual_sigmas: float = 5.0
     """A track whose RMS reprojection error (best of a triangulated and a far point) exceeds this many robust
     sigmas of the static tracks' errors is moving."""
@@ -195,6 +203,9 @@ class MaskEstimatorConfig:
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",
              "must be >= 1"),
+            (self.intermediate_extra_starts >= 0, "intermediate_extra_starts", "must be >= 0 (0: none)"),
+            (_finite(self.intermediate_share_margin) and 0 <= self.intermediate_share_margin <= 1,
+             "intermediate_share_margin", "must be in [0, 1]"),
             (_finite(self.max_misfit_fraction) and 0 < self.max_misfit_fraction <= 1, "max_misfit_fraction",
              "must be in (0, 1] (1: off)"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),

@@ -56,15 +56,20 @@ def max_inverse_depths(w2c: np.ndarray, points: np.ndarray, factor: float) -> np
 
 def calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
                        ) -> tuple[SolveResult, np.ndarray, np.ndarray]:
-    """Calibrate ``tracks`` (``H`` of them) without the tracks ``drop`` [H] bool (default solver). Returns (the
-    result, the ids of the tracks it used [H'], the reprojection score of every track [H])."""
+    """Calibrate ``tracks`` (``H`` of them) without the tracks ``drop`` [H] bool (default solver, trying
+    :attr:`MaskEstimatorConfig.intermediate_extra_starts` extra translating starts). Returns (the result, the ids
+    of the tracks it used [H'], the reprojection score of every track [H])."""
     from dataclasses import replace
 
     from sc4dgs_ns.calib.pipeline import solve_tracks
 
     static_tracks, kept = drop_tracks(tracks, drop)
+    settings = config.masks_estimator
+    solver = replace(config.solver, extra_translating_starts=settings.intermediate_extra_starts,
+                     extra_start_share_margin=settings.intermediate_share_margin)
     try:
-        result, _ = solve_tracks(static_tracks, replace(config, mode="default"), source="motion-mask estimation")
+        result, _ = solve_tracks(static_tracks, replace(config, mode="default", solver=solver),
+                                 source="motion-mask estimation")
     except InputError as exc:
         raise InputError(f"{exc} [after removing {int(drop.sum())} tracks flagged as moving by the motion-mask "
                          "estimation; give masks/ or pass --config.masks none]") from None

@@ -219,6 +219,47 @@ def test_a_fit_that_leaves_a_frame_without_inliers_is_not_eligible():
     assert _eligible([whole, partial], 1e-4, SolverConfig(motion="translating"), obs) == [whole, partial]
 
 
+def test_an_extra_start_that_gives_up_many_more_observations_is_not_eligible():
+    """t2 orbit distant without masks: two extra starts kept 83-84 % of the observations and scored lowest (17402
+    against 19059 for the best earlier start, which kept 98.5 %) by giving up the near structure."""
+    from sc4dgs_ns.calib.optimise import Observations
+    from sc4dgs_ns.calib.solve import ModelFit, _eligible
+
+    obs = Observations(np.repeat(np.arange(3), 100), np.tile(np.arange(100), 3), np.zeros((300, 2)), 3, 100)
+
+    def fit(share: float, score: float, extra: bool) -> ModelFit:
+        inlier = np.arange(300) % 100 < round(100 * share)  # every frame keeps the same share
+        return ModelFit("translating", "test", None, np.ones(100, bool), inlier, np.zeros(300), 0.0, 100.0, 100.0,
+                        10, score=score, parallax_px=1e3, extra=extra)
+
+    freed, best_regular = fit(1.0, 19_913.0, False), fit(0.98, 19_059.0, False)
+    fewer, close, whole = fit(0.83, 17_402.0, True), fit(0.94, 19_300.0, True), fit(1.0, 19_237.0, True)
+    fits = [freed, best_regular, fewer, close, whole]
+    assert _eligible(fits, 1e-4, SolverConfig(), obs) == [freed, best_regular, close, whole]
+    assert "an extra start keeping 83.0% of the observations, under 93.0%" in fewer.note
+    assert _eligible(fits, 1e-4, SolverConfig(extra_start_share_margin=0.2), obs) == fits
+    # the floor comes from the best-scoring earlier start, not the largest share: leaving a mover out is no loss
+    best_regular.inlier[:] = np.arange(300) % 100 < 89
+    assert close in _eligible(fits, 1e-4, SolverConfig(), obs) and fewer.note.startswith("not eligible")
+
+
+def test_extra_starts_try_each_focal_not_yet_tried_where_the_earlier_ones_fit_poorly():
+    st = make_tracks("orbit", 24, seed=1)
+    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
+    early = solve(obs, st.width, st.height, SolverConfig())
+    assert solve(obs, st.width, st.height, SolverConfig(extra_translating_starts=8)).hypotheses == early.hypotheses
+    # clean tracks: the earlier starts keep nearly every observation, so no extra one is tried unless always asked
+    more = solve(obs, st.width, st.height, SolverConfig(extra_translating_starts=8, extra_starts_below_share=1.0))
+    regular = [h["focal_init"] for h in early.hypotheses if h["model"] == "translating"]
+    starts = [h["focal_init"] for h in more.hypotheses if h["model"] == "translating"]
+    assert starts[: len(regular)] == regular  # the agreement rule's starts first, unchanged
+    extra = starts[len(regular):]
+    assert len(extra) >= len(SolverConfig().focal_factors)
+    assert all(abs(a - b) >= 0.01 * b for i, a in enumerate(extra) for b in regular[1:] + extra[:i])
+    assert [m["extra"] for m in more.models if m["model"] == "translating"] == [False] * len(regular) + [True] * len(extra)
+    assert abs(more.focal_px - st.focal_px) < 0.01 * st.focal_px
+
+
 def test_a_model_that_leaves_frames_unregistered_is_not_eligible():
     from sc4dgs_ns.calib.solve import ModelFit, _eligible, num_model_params, score_fits
 

@@ -108,6 +108,8 @@ def test_every_setting_group_validates():
            CalibrationConfig(solver=SolverConfig(min_inlier_share=float("nan"))),
            CalibrationConfig(solver=SolverConfig(motion="sideways")),
            CalibrationConfig(solver=SolverConfig(parallax_warning_fraction=2.0)),
+           CalibrationConfig(solver=SolverConfig(extra_starts_below_share=2.0)),
+           CalibrationConfig(solver=SolverConfig(extra_translating_starts=-1)),
            CalibrationConfig(solver=SolverConfig(min_loss_scale_px=2.0, loss_scale_px=1.0)),
            CalibrationConfig(paper=PaperConfig(iterations=0)), CalibrationConfig(paper=PaperConfig(lr_focal=-1.0)),
            CalibrationConfig(min_points_per_frame=0)]

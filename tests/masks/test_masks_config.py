@@ -20,6 +20,8 @@ def test_defaults_validate():
     ("max_misfit_fraction", 0.0, "--config.masks-estimator.max-misfit-fraction"),
     ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
     ("flow_finest_scale", -1, "--config.masks-estimator.flow-finest-scale"),
+    ("intermediate_extra_starts", -1, "--config.masks-estimator.intermediate-extra-starts"),
+    ("intermediate_share_margin", 1.5, "--config.masks-estimator.intermediate-share-margin"),
     ("residual_sigmas", float("nan"), "--config.masks-estimator.residual-sigmas"),
     ("weak_fraction", 1.5, "--config.masks-estimator.weak-fraction"),
     ("max_inverse_depth_factor", 0.5, "--config.masks-estimator.max-inverse-depth-factor"),
