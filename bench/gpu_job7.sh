@@ -14,7 +14,7 @@ W=/tmp/job7
 rm -rf $W; mkdir -p $W/clip
 cp .gpu/clip/clip.mp4 $W/clip/
 t0=$(date +%s)
-timeout ${TRAIN_LIMIT_S:-330} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
+timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
   --timestamp run --vis tensorboard --max-num-iterations ${ITERS:-3000} --steps-per-eval-all-images 1000000 \
   --viewer.quit-on-train-completion True > "$OUT/train.log" 2>&1
 echo "ns-train rc $? after $(( $(date +%s) - t0 )) s; $(ls $W/runs/clip/sc4dgs/run/nerfstudio_models 2>&1)" | tee -a "$LOG"
@@ -31,7 +31,7 @@ c = json.load(open(glob.glob("/tmp/job7/clip/sc4dgs/calibration.json")[0]))
 print("calibration:", {k: c[k] for k in c if k in ("motion", "focal_px", "mean_reprojection_error_px", "num_frames", "timings_s")})
 PY
 mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $W/eval.json $OUT/clip/ 2>/dev/null
-timeout ${TESTS_LIMIT_S:-150} bash bench/gpu_tests.sh -k "not real_clip" > "$OUT/cuda_tests.log" 2>&1
+timeout ${TESTS_LIMIT_S:-80} bash bench/gpu_tests.sh -k "not real_clip" > "$OUT/cuda_tests.log" 2>&1
 echo "cuda tests rc $?" | tee -a "$LOG"
 tail -12 "$OUT/cuda_tests.log" >> "$LOG"
 echo done | tee -a "$LOG"
