@@ -89,11 +89,11 @@ class SolverConfig:
     outlier costs, so a fit that gives up structure can score lowest. The motion-mask estimation's intermediate
     calibrations use --config.masks-estimator.intermediate-extra-starts."""
     extra_start_share_margin: float = 0.05
-    """See extra_translating_starts."""
+    """See extra_translating_starts (a share: 0.05 is 5 percentage points)."""
     extra_starts_below_share: float = 0.75
-    """The extra starts are tried only where the lowest-scoring earlier translating fit keeps less than this share
-    of the observations as inliers (1: always): a sign that those starts went wrong (s43 facade without masks: 64 %,
-    at focal 128 px against 244.8)."""
+    """The extra starts are tried only where the lowest-scoring earlier fit (scored among those fits alone) keeps
+    less than this share of the observations as inliers (0: never; 1: unless it keeps all): a sign that those starts
+    went wrong (s43 facade without masks: 64 %, at focal 128 px against 244.8)."""
     motion: Literal["auto", "static", "rotation", "translating"] = "auto"
     """Camera model: auto fits static, rotation-only and translating models to all frames and keeps the lowest
     robust BIC-like score (every model tried is listed in calibration.json); the others force that model."""

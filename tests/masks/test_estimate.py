@@ -60,6 +60,28 @@ def test_drop_tracks_renumbers_compactly():
     assert (out["points_2d"][0, 1] == -1).all() and (out["points_2d"][0, 2] == xy[0, 2]).all()
 
 
+def test_only_the_intermediate_calibrations_try_extra_starts(monkeypatch):
+    """calibrate_without hands the solver the estimator's extra starts and share margin; the user's solver settings
+    (those of the final calibration, 0 extra starts by default) are left as they are."""
+    import sc4dgs_ns.calib.pipeline as pipeline_module
+
+    seen = {}
+
+    def fake_solve(tracks, config, source=""):
+        seen["solver"] = config.solver
+        raise pipeline_module.InputError("stop here")
+
+    monkeypatch.setattr(pipeline_module, "solve_tracks", fake_solve)
+    tracks = {"point_ids": np.zeros((3, 1), np.int32), "points_2d": np.zeros((3, 1, 2), np.float32), "num_points": 1}
+    config = CalibrationConfig(masks_estimator=MaskEstimatorConfig(intermediate_extra_starts=4,
+                                                                   intermediate_share_margin=0.1))
+    with pytest.raises(pipeline_module.InputError, match="stop here"):
+        calibrate_without(tracks, np.zeros(1, bool), config)
+    assert (seen["solver"].extra_translating_starts, seen["solver"].extra_start_share_margin) == (4, 0.1)
+    assert config.solver.extra_translating_starts == 0 and CalibrationConfig().solver.extra_translating_starts == 0
+    assert MaskEstimatorConfig().intermediate_extra_starts == 6
+
+
 def test_a_static_scene_gets_no_masks(tmp_path):
     """No moving object: almost nothing is flagged (the masks must not eat a static scene)."""
     config = SynthConfig(preset="orbit", width=160, height=120, num_frames=16, supersample=1, num_objects=0,
