@@ -117,6 +117,12 @@ class MaskEstimatorConfig:
     """Refit each compared pair's translation direction to its dense flow (the calibrated rotation and translation
     length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
     direction weakly determined (10-20 degrees off on the distant layout)."""
+    refit_exclusion_passes: int = 1
+    """Compute the masks again this many times, each pass refitting those translation directions without the pixels
+    the previous pass marked moving (grown by grow_fraction; the flows are reused, 0: off). A large mover before a
+    far background pulls the refit towards its own motion, and the near static structure is then marked moving
+    (s46 distant: the refit 30-48 degrees off on the frames where the ball is large, a few degrees without its
+    pixels; mask IoU 0.491 -> 0.885, bench/RESULTS.md issue 10). About 1.4x the dense stage's time."""
     static_region_fraction: float = 0.25
     """A candidate region is dropped where, in more than this fraction of its tested pixels and compared frames,
     a static point at some allowed depth matches the other frame's appearance (mean absolute grey difference over
@@ -209,6 +215,7 @@ class MaskEstimatorConfig:
             (_finite(self.max_misfit_fraction) and 0 < self.max_misfit_fraction <= 1, "max_misfit_fraction",
              "must be in (0, 1] (1: off)"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            (self.refit_exclusion_passes >= 0, "refit_exclusion_passes", "must be >= 0 (0: off)"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),
             (_finite(self.gain_tolerance) and 0 <= self.gain_tolerance < 1, "gain_tolerance",

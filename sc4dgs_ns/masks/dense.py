@@ -7,7 +7,8 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`) and, where the two frames' brightness differs (a
+refitted to its flow (:func:`refit_translation_direction`; after a first pass, again without the pixels it marked
+moving) and, where the two frames' brightness differs (a
 lighting or exposure change, :func:`brightness_gain`), the flow computed again, and the appearance checks below
 made, with the other frame scaled to match. At the shortest gap, where both directions' flows are
 reliable, the residual is also at least a weight x how far the two flows are from one static depth (the distance
@@ -774,7 +775,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             better[rows, cols] = by_static < config.static_match_ratio * by_flow
         return tested, better
 
-    def residual_at(i: int, step: int, use_consistency: bool) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    def residual_at(i: int, step: int, use_consistency: bool, refit_excluded: np.ndarray | None
+                    ) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
         """Background residual [H, W] of frame i against the frames ``step`` before and after it (the smaller of
         the reliable ones: a static pixel next to a moving object is covered in at most one of them, where the flow
         is dragged along; 0 where none), where one was reliable [H, W], and per compared frame j what
@@ -786,7 +788,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 f_ij, reliable = flow(i, j)
                 w2c_i, w2c_j = w2c[i], w2c[j]
                 if config.refit_translation:
-                    w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, reliable, w2c[i], w2c[j], K)
+                    fit_on = reliable if refit_excluded is None else reliable & ~refit_excluded
+                    w2c_i, w2c_j = np.eye(4), refit_translation_direction(f_ij, fit_on, w2c[i], w2c[j], K)
                 r = background_residual_px(f_ij, w2c_i, w2c_j, K, float(max_inverse_depth[i]))
                 pairs.append((j, f_ij, np.where(reliable, r, 0.0), w2c_i, w2c_j))
                 best = np.where(reliable, np.minimum(best, np.minimum(r, 1e6)), best)
@@ -814,73 +817,86 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return np.where(known, best, 0.0), known, pairs
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
-    scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
-    known = np.zeros((n, h, w), bool)
-    thresholds = []
-    steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
-    for i in range(n):
-        if misfit[i]:
+
+    def masks_from(refit_excluded: np.ndarray | None) -> tuple[np.ndarray, list[float], np.ndarray]:
+        """Masks [N, H, W], the thresholds and where a residual was known [N, H, W], the translation refits
+        leaving out ``refit_excluded`` [N, H, W] bool (None: nothing)."""
+        scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
+        known = np.zeros((n, h, w), bool)
+        thresholds = []
+        steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
+        for i in range(n):
+            if misfit[i]:
+                if progress is not None:
+                    progress()
+                continue
+            levels, pairs = [], []
+            for level, step in enumerate(steps):
+                residual, reliable, pairs_step = residual_at(i, step, level < config.depth_consistency_levels,
+                                                         None if refit_excluded is None else refit_excluded[i])
+                pairs += pairs_step
+                sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
+                threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
+                levels.append(np.where(reliable, residual / threshold, 0.0))
+                known[i] |= reliable
+                thresholds.append(threshold)
+            scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
+            if config.static_region_fraction > 0:  # tested only inside the regions drop_static_explained judges
+                region = scaled[i] > config.weak_fraction
+                tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
+                for j, f_ij, residual_ij, w2c_i, w2c_j in pairs:
+                    tested_ij, better_ij = static_better(i, j, f_ij, residual_ij, w2c_i, w2c_j, region)
+                    tested += tested_ij
+                    better += better_ij
+                scaled[i] = drop_static_explained(scaled[i], tested, better, config.weak_fraction,
+                                                  config.static_region_fraction)
             if progress is not None:
                 progress()
-            continue
-        levels, pairs = [], []
-        for level, step in enumerate(steps):
-            residual, reliable, pairs_step = residual_at(i, step, level < config.depth_consistency_levels)
-            pairs += pairs_step
-            sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
-            threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
-            levels.append(np.where(reliable, residual / threshold, 0.0))
-            known[i] |= reliable
-            thresholds.append(threshold)
-        scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
-        if config.static_region_fraction > 0:  # tested only inside the regions drop_static_explained judges
-            region = scaled[i] > config.weak_fraction
-            tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
-            for j, f_ij, residual_ij, w2c_i, w2c_j in pairs:
-                tested_ij, better_ij = static_better(i, j, f_ij, residual_ij, w2c_i, w2c_j, region)
-                tested += tested_ij
-                better += better_ij
-            scaled[i] = drop_static_explained(scaled[i], tested, better, config.weak_fraction,
-                                              config.static_region_fraction)
-        if progress is not None:
-            progress()
-    erode = np.ones((5, 5), np.uint8)
-    persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w, misfit)
-    raw = np.zeros((n, h, w), bool)
-    carry = max(1, min(config.carry_gap_frames, n - 1))
-    for sweep, back in ((range(n), -carry), (range(n - 1, -1, -1), carry)):  # forward, then backward
-        for i in sweep:  # a region is also seeded by the mask of the frame carry before (after), carried by the flow
-            carried = persistent[i].copy()
-            j = i + back
-            if 0 <= j < n and raw[j].any():
-                warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
-                carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
-            if misfit[i]:  # nothing to judge: the neighbour's mask carried here
-                raw[i] |= carried
-                continue
-            nearby = np.concatenate([moving_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))]
-                                    ) if config.track_seeds else np.zeros((0, 2))
-            raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
-                                 config.min_area_fraction * h * w, grow_px, carried)
-    masks = raw
-    if config.temporal_window and n > 1:
-        masks = np.zeros_like(raw)
-        for i in range(n):
-            votes = [raw[i].astype(np.float32)]
-            for j in (i - carry, i + carry):
-                if 0 <= j < n:
-                    votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
-            masks[i] = np.mean(votes, axis=0) >= 0.5
-    band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
-    if config.boundary_band_fraction > 0:
-        masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
-    if config.hold_frames > 0:
-        refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
-        backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
-        masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
-                           scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
-    if config.dilation_px > 0:
-        masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
+        erode = np.ones((5, 5), np.uint8)
+        persistent = persistent_regions(scaled, known, steps, lambda i, j: flow(i, j)[0], config, h * w, misfit)
+        raw = np.zeros((n, h, w), bool)
+        carry = max(1, min(config.carry_gap_frames, n - 1))
+        for sweep, back in ((range(n), -carry), (range(n - 1, -1, -1), carry)):  # forward, then backward
+            for i in sweep:  # a region is also seeded by the mask of the frame carry before (after), carried by the flow
+                carried = persistent[i].copy()
+                j = i + back
+                if 0 <= j < n and raw[j].any():
+                    warped = warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]) >= 0.5
+                    carried |= cv2.erode(warped.astype(np.uint8), erode).astype(bool)
+                if misfit[i]:  # nothing to judge: the neighbour's mask carried here
+                    raw[i] |= carried
+                    continue
+                nearby = np.concatenate([moving_xy[k] for k in range(max(0, i - gap), min(n, i + gap + 1))]
+                                        ) if config.track_seeds else np.zeros((0, 2))
+                raw[i] |= clean_mask(scaled[i], known[i], 1.0, config.weak_fraction, nearby.reshape(-1, 2),
+                                     config.min_area_fraction * h * w, grow_px, carried)
+        masks = raw
+        if config.temporal_window and n > 1:
+            masks = np.zeros_like(raw)
+            for i in range(n):
+                votes = [raw[i].astype(np.float32)]
+                for j in (i - carry, i + carry):
+                    if 0 <= j < n:
+                        votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
+                masks[i] = np.mean(votes, axis=0) >= 0.5
+        band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
+        if config.boundary_band_fraction > 0:
+            masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
+        if config.hold_frames > 0:
+            refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
+            backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
+            masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
+                               scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
+        if config.dilation_px > 0:
+            masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
+        return masks, thresholds, known
+
+    masks, thresholds, known = masks_from(None)
+    for _ in range(config.refit_exclusion_passes):
+        if not masks.any():
+            break
+        masks, thresholds, known = masks_from(np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool)
+                                                        for m in masks]))
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
                    "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum())}

@@ -243,7 +243,7 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
-            task = bar.add_task("motion masks (optical flow)", total=len(frames))
+            task = bar.add_task("motion masks (optical flow)", total=len(frames) * (1 + settings.refit_exclusion_passes))
             masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px,
                                              progress=lambda: bar.advance(task))
     else:

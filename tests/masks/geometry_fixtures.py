@@ -65,7 +65,7 @@ def tracks(num_frames: int = 12, num_static: int = 80, num_far: int = 20, num_mo
 
 def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_px: float = 80.0,
                  background_depth: float = 40.0, near_depth: float = 3.0, mover_depth: float = 4.0,
-                 mover_step: float = 0.1, seed: int = 0) -> dict:
+                 mover_step: float = 0.1, mover_size_m: float = 1.0, seed: int = 0) -> dict:
     """A camera translating sideways (x) before three textured fronto-parallel rectangles, ray cast: a background
     wall at ``background_depth``, a near static slab at ``near_depth`` (left of centre) and a square at
     ``mover_depth`` (right of centre) that moves down by ``mover_step`` per frame, across the horizontal epipolar
@@ -85,7 +85,7 @@ def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_
     rays = (uv - K[:2, 2]) / focal_px  # [H, W, 2] x/z, y/z
     rgb, slab_masks, mover_masks = [], [], []
     for i, c in enumerate(centres):
-        mover = (np.array([0.2, -1.2 + mover_step * i]), np.array([1.2, -0.2 + mover_step * i]))
+        mover = (np.array([0.2, -1.2 + mover_step * i]), np.array([0.2 + mover_size_m, -1.2 + mover_size_m + mover_step * i]))
         value = np.zeros((height, width), np.float32)
         depth = np.full((height, width), np.inf)
         masks = {}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from geometry_fixtures import planes_video
 
 from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
@@ -441,6 +442,30 @@ def test_refit_translation_direction_recovers_it():
     rotation_only = make_w2c(_rotation_y(0.03), np.zeros(3))
     assert np.array_equal(refit_translation_direction(flow, np.ones((H, W), bool), np.eye(4), rotation_only, K),
                           rotation_only)
+
+
+def test_a_second_pass_refits_the_translation_without_a_large_mover():
+    """A camera translating sideways before a far wall, a near static slab and a larger square moving down on its
+    own (over a quarter of the frame): the square's flow fits a translation direction of its own, and the refit of each
+    pair's direction to the whole flow follows it, so the slab is marked moving and the square only in part. A
+    second pass, refitting without the pixels the first one marked, finds the slab static and the square whole."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    video = planes_video(mover_step=0.1, mover_size_m=2.2)
+    n = len(video["rgb"])
+    args = (video["rgb"], video["w2c"], video["K"], np.full(n, 1.5 / video["near_depth"]), [np.zeros((0, 2))] * n)
+    slab, mover = video["slab_masks"], video["mover_masks"]
+
+    def scores(passes: int) -> tuple[float, float]:
+        masks = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))[0]
+        return (masks & slab).sum() / slab.sum(), (masks & mover).sum() / (masks | mover).sum()
+
+    slab_one, mover_one = scores(0)
+    assert mover.mean() > 0.25 and slab_one > 0.9 and mover_one < 0.7, (mover.mean(), slab_one, mover_one)
+    slab_two, mover_two = scores(1)
+    assert slab_two < 0.05 and mover_two > 0.8, (slab_two, mover_two)
 
 
 def test_a_static_depth_explains_a_dragged_flow_but_not_a_moving_patch():

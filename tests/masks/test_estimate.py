@@ -36,7 +36,7 @@ def _scene(tmp_path_factory, preset: str, layout: str):
 
 
 @pytest.mark.parametrize("preset, layout, measured", [
-    ("orbit", "room", 0.993), ("rotate", "room", 0.992), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.986),
+    ("orbit", "room", 0.993), ("rotate", "room", 0.989), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.987),
     ("orbit", "distant", 0.973),
 ])
 def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):

@@ -16,6 +16,7 @@ def test_defaults_validate():
 
 @pytest.mark.parametrize("field, value, flag", [
     ("flow_gap_frames", 0, "--config.masks-estimator.flow-gap-frames"),
+    ("refit_exclusion_passes", -1, "--config.masks-estimator.refit-exclusion-passes"),
     ("gain_tolerance", 1.0, "--config.masks-estimator.gain-tolerance"),
     ("max_misfit_fraction", 0.0, "--config.masks-estimator.max-misfit-fraction"),
     ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
