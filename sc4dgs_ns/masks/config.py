@@ -118,11 +118,13 @@ class MaskEstimatorConfig:
     length kept) before testing the pixels against it: a far background leaves the sparse calibration's translation
     direction weakly determined (10-20 degrees off on the distant layout)."""
     refit_exclusion_passes: int = 1
-    """Compute the masks again this many times, each pass refitting those translation directions without the pixels
-    the previous pass marked moving (grown by grow_fraction; the flows are reused, 0: off). A large mover before a
-    far background pulls the refit towards its own motion, and the near static structure is then marked moving
-    (s46 distant: the refit 30-48 degrees off on the frames where the ball is large, a few degrees without its
-    pixels; mask IoU 0.491 -> 0.885, bench/RESULTS.md issue 10). About 1.4x the dense stage's time."""
+    """Compute the masks again this many times (0: off; none without refit_translation), each pass refitting those
+    translation directions without the pixels of the previous pass's final masks, grown by grow_fraction (the flows
+    are reused as far as flow_memory_gb holds them). A large mover before a far background pulls the refit towards
+    its own motion, and the near static structure is then marked moving (s46 distant: the refit 22-48 degrees off
+    on the frames where the ball is large, 2-5 degrees without its pixels; mask IoU 0.491 -> 0.885, bench/RESULTS.md
+    issue 10). It helps only where the first pass caught part of the mover: one that marked the static structure
+    and missed the mover leaves the static pixels out, and the next pass fits the mover again."""
     static_region_fraction: float = 0.25
     """A candidate region is dropped where, in more than this fraction of its tested pixels and compared frames,
     a static point at some allowed depth matches the other frame's appearance (mean absolute grey difference over

@@ -700,6 +700,13 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
     return out
 
 
+def refit_passes(config: MaskEstimatorConfig) -> int:
+    """How many times :func:`densify_masks` computes the masks again after its first pass: each such pass refits the
+    translation directions without the previous pass's masks, so none without :attr:`MaskEstimatorConfig.
+    refit_translation`."""
+    return config.refit_exclusion_passes if config.refit_translation else 0
+
+
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
                   moving_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None,
                   misfit: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
@@ -712,14 +719,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             the regions carried by ``hold_track_backing``, and with ``track_seeds`` they seed a moving region on
             their frame or on a frame at most ``flow_gap_frames`` away; regions are also kept where they persist or
             have a strong residual.
-        progress: optional callable called once per frame.
+        progress: optional callable called once per frame and pass (:func:`refit_passes` + 1 passes at most).
         misfit: ``[N]`` bool, the frames whose calibrated pose is not trusted (:func:`sc4dgs_ns.masks.estimate.
             misfit_shares`): their residuals are unknown (counted as occluded in the stats), their masks are the
             neighbouring frames' carried along the flow, and no frame is compared with them; ignored where every
             frame is misfit.
 
     Returns:
-        (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame and the share of occluded pixels).
+        (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame, the share of occluded pixels, how many
+        passes ran: ``dense_passes``).
     """
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
@@ -857,7 +865,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         raw = np.zeros((n, h, w), bool)
         carry = max(1, min(config.carry_gap_frames, n - 1))
         for sweep, back in ((range(n), -carry), (range(n - 1, -1, -1), carry)):  # forward, then backward
-            for i in sweep:  # a region is also seeded by the mask of the frame carry before (after), carried by the flow
+            for i in sweep:  # also seeded by the mask of the frame carry before (after), carried by the flow
                 carried = persistent[i].copy()
                 j = i + back
                 if 0 <= j < n and raw[j].any():
@@ -885,18 +893,21 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         if config.hold_frames > 0:
             refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
             backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
-            masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine, backing,
-                               scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
+            masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine,
+                               backing, scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
         if config.dilation_px > 0:
             masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
         return masks, thresholds, known
 
     masks, thresholds, known = masks_from(None)
-    for _ in range(config.refit_exclusion_passes):
-        if not masks.any():
+    passes = 1
+    for _ in range(refit_passes(config)):
+        if not masks.any():  # nothing to leave out: the pass would repeat this one
             break
         masks, thresholds, known = masks_from(np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool)
                                                         for m in masks]))
+        passes += 1
     return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
-                   "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum())}
+                   "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum()),
+                   "dense_passes": passes}

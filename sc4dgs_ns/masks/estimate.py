@@ -13,7 +13,7 @@ import numpy as np
 
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import intrinsics_matrix
-from sc4dgs_ns.masks.dense import densify_masks
+from sc4dgs_ns.masks.dense import densify_masks, refit_passes
 from sc4dgs_ns.masks.tracks import (epipolar_scores, flag_outliers, parallax_inverse_depths, reprojection_scores,
                                     triangulate_tracks)
 
@@ -243,7 +243,7 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
-            task = bar.add_task("motion masks (optical flow)", total=len(frames) * (1 + settings.refit_exclusion_passes))
+            task = bar.add_task("motion masks (optical flow)", total=len(frames) * (1 + refit_passes(settings)))
             masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px,
                                              progress=lambda: bar.advance(task))
     else:

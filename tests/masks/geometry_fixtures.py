@@ -68,10 +68,10 @@ def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_
                  mover_step: float = 0.1, mover_size_m: float = 1.0, seed: int = 0) -> dict:
     """A camera translating sideways (x) before three textured fronto-parallel rectangles, ray cast: a background
     wall at ``background_depth``, a near static slab at ``near_depth`` (left of centre) and a square at
-    ``mover_depth`` (right of centre) that moves down by ``mover_step`` per frame, across the horizontal epipolar
-    lines. Returns a dict: rgb [N, H, W, 3] uint8, w2c [N, 4, 4], K [3, 3], the boolean masks [N, H, W] of the
-    slab and of the mover (where each is the nearest surface), the slab's (x, y) box, the depths, and the mover's
-    world shift per frame [N, 3]."""
+    ``mover_depth`` (its side ``mover_size_m``, from (0.2, -1.2) right and down at frame 0) that moves down by
+    ``mover_step`` per frame, across the horizontal epipolar lines. Returns a dict: rgb [N, H, W, 3] uint8, w2c
+    [N, 4, 4], K [3, 3], the boolean masks [N, H, W] of the slab and of the mover (where each is the nearest
+    surface), the slab's (x, y) box, the depths, and the mover's world shift per frame [N, 3]."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -85,7 +85,8 @@ def planes_video(num_frames: int = 10, width: int = 96, height: int = 72, focal_
     rays = (uv - K[:2, 2]) / focal_px  # [H, W, 2] x/z, y/z
     rgb, slab_masks, mover_masks = [], [], []
     for i, c in enumerate(centres):
-        mover = (np.array([0.2, -1.2 + mover_step * i]), np.array([0.2 + mover_size_m, -1.2 + mover_size_m + mover_step * i]))
+        low = np.array([0.2, -1.2 + mover_step * i])  # the square's corner nearest the top left
+        mover = (low, low + mover_size_m)
         value = np.zeros((height, width), np.float32)
         depth = np.full((height, width), np.inf)
         masks = {}

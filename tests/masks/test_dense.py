@@ -444,28 +444,33 @@ def test_refit_translation_direction_recovers_it():
                           rotation_only)
 
 
-def test_a_second_pass_refits_the_translation_without_a_large_mover():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     """A camera translating sideways before a far wall, a near static slab and a larger square moving down on its
-    own (over a quarter of the frame): the square's flow fits a translation direction of its own, and the refit of each
-    pair's direction to the whole flow follows it, so the slab is marked moving and the square only in part. A
-    second pass, refitting without the pixels the first one marked, finds the slab static and the square whole."""
+    own: the square's flow fits a translation direction of its own, and the refit of each pair's direction to the
+    whole flow follows it, so the slab is marked moving and the square only in part. A second pass, refitting
+    without the pixels the first one marked, finds the slab static and the square whole (measured: slab 0.84-0.89
+    -> 0.001, square IoU 0.50-0.57 -> 0.85-0.88 over these seeds). Where the first pass misses the square
+    altogether (a larger one, 2.0-2.4 m), the second cannot help, which is not tested here."""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
 
-    video = planes_video(mover_step=0.1, mover_size_m=2.2)
+    video = planes_video(mover_step=0.1, mover_size_m=1.8, seed=seed)
     n = len(video["rgb"])
     args = (video["rgb"], video["w2c"], video["K"], np.full(n, 1.5 / video["near_depth"]), [np.zeros((0, 2))] * n)
     slab, mover = video["slab_masks"], video["mover_masks"]
 
     def scores(passes: int) -> tuple[float, float]:
-        masks = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))[0]
+        masks, stats = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))
+        assert stats["dense_passes"] == 1 + passes
         return (masks & slab).sum() / slab.sum(), (masks & mover).sum() / (masks | mover).sum()
 
     slab_one, mover_one = scores(0)
-    assert mover.mean() > 0.25 and slab_one > 0.9 and mover_one < 0.7, (mover.mean(), slab_one, mover_one)
+    assert mover.mean() > 0.15 and slab_one > 0.8 and mover_one < 0.7, (mover.mean(), slab_one, mover_one)
     slab_two, mover_two = scores(1)
     assert slab_two < 0.05 and mover_two > 0.8, (slab_two, mover_two)
+    assert densify_masks(*args, replace(MaskEstimatorConfig(), refit_translation=False))[1]["dense_passes"] == 1
 
 
 def test_a_static_depth_explains_a_dragged_flow_but_not_a_moving_patch():
