@@ -16,6 +16,10 @@ not computed here).
     .venv/bin/python bench/bench_mask_panel.py --workers 2 --tuning-seeds 0 --varied-seeds 43 \\
         --variant main --variant half_flow:flow_finest_scale=1 --out /tmp/panel.jsonl
 
+``--generator-cameras`` adds, per variant, a row ``NAME@gt`` of the dense stage alone run with the generator's cameras
+and depth range (the nearest static depth of its depth maps) instead of the calibrated ones, without track seeds: the
+masks the cameras would allow, to tell a failure of the calibration from one of the flow.
+
 Rows are appended to ``--out`` (JSON lines) as they finish; the summary (mean IoU, scenes at IoU >= 0.7, and with
 --calibrate the calibrations within 1.5x) is printed per variant and panel.
 """
@@ -141,9 +145,38 @@ def run_task(job: tuple[str, str, dict, str, bool]) -> dict:
     return row
 
 
+def generator_cameras_task(job: tuple[str, str, dict, str]) -> dict:
+    """One (scene, variant) with the generator's cameras: the dense stage alone, its static depth range from the
+    depth maps (the 0.5th-percentile static depth per frame / ``max_inverse_depth_factor``, as the calibrated range
+    is set), no track seeds."""
+    from sc4dgs_ns.cameras_io import read_transforms_json
+    from sc4dgs_ns.frames import load_frames
+    from sc4dgs_ns.masks.config import MaskEstimatorConfig
+    from sc4dgs_ns.masks.dense import densify_masks
+    from sc4dgs_ns.masks.output import mask_iou
+
+    name, variant, settings, root = job
+    scene = Path(root) / name
+    given_masks = _read_masks(scene / "masks")
+    cameras = read_transforms_json(scene / "gt_transforms.json")
+    config = MaskEstimatorConfig(**settings)
+    depths = [np.load(p) for p in sorted((scene / "depth").glob("*.npy"))]
+    rho_max = np.array([config.max_inverse_depth_factor / float(np.percentile(d[~m], 0.5))
+                        for d, m in zip(depths, given_masks)])  # [N]
+    tic = time.perf_counter()
+    masks, _ = densify_masks(load_frames(scene / "images").rgb, cameras.w2c, cameras.K()[0], rho_max,
+                             [np.zeros((0, 2))] * len(rho_max), config)
+    return {"scene": name, "variant": f"{variant}@gt", "iou": mask_iou(masks, given_masks),
+            "est_pct": 100 * float(masks.mean()), "given_pct": 100 * float(given_masks.mean()),
+            "seconds": time.perf_counter() - tic}
+
+
 def run_any(job: tuple) -> dict:
-    """A panel job: ("given", scene, root) or ("variant", scene, variant, settings, root, calibrate)."""
-    return given_calibration(job[1:]) if job[0] == "given" else run_task(job[1:])
+    """A panel job: ("given", scene, root), ("variant", scene, variant, settings, root, calibrate) or ("gt", scene,
+    variant, settings, root)."""
+    if job[0] == "given":
+        return given_calibration(job[1:])
+    return generator_cameras_task(job[1:]) if job[0] == "gt" else run_task(job[1:])
 
 
 def given_calibration(job: tuple[str, str]) -> dict:
@@ -199,6 +232,8 @@ def main() -> None:
                         help="estimator settings to compare (repeatable; default: main, the defaults)")
     parser.add_argument("--calibrate", action="store_true",
                         help="the whole pipeline per variant, and a given-mask calibration per scene")
+    parser.add_argument("--generator-cameras", action="store_true",
+                        help="also each variant's dense stage with the generator's cameras (rows NAME@gt)")
     parser.add_argument("--only", nargs="+", default=None, help="scenes whose name contains one of these")
     parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_mask_panel"))
@@ -235,6 +270,8 @@ def main() -> None:
         # the given-mask calibrations first: each row is written as soon as it is done
         jobs = [("given", n, root) for n, _ in scenes if n not in given] if args.calibrate else []
         jobs += [("variant", n, name, settings, root, args.calibrate) for n, _ in scenes for name, settings in variants]
+        if args.generator_cameras:
+            jobs += [("gt", n, name, settings, root) for n, _ in scenes for name, settings in variants]
         rows: list[dict] = []
         for row in pool.imap_unordered(run_any, jobs):
             if "variant" in row:
