@@ -4,7 +4,8 @@
 # so the frames are decoded, the motion masks estimated, the cameras calibrated and the model trained in one
 # command; then ns-eval, the estimated masks' IoU against DAVIS's given masks, and the CUDA tests within
 # TESTS_LIMIT_S but the DAVIS end-to-end one (this run covers its path, with estimated masks instead of the given
-# ones). Logs under $OUT as it goes.
+# ones). Logs under $OUT as it goes. MASKS=given puts DAVIS's given masks beside the video instead (the baseline of
+# the same training with the masks known; no mask estimation, no IoU).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
@@ -13,6 +14,8 @@ python3 -c "import cv2, torch, gsplat; print('cv2', cv2.__version__, 'torch', to
 W=/tmp/job7
 rm -rf $W; mkdir -p $W/clip
 cp .gpu/clip/clip.mp4 $W/clip/
+[ "${MASKS:-auto}" = given ] && cp -r .gpu/data/davis-bmx-trees/masks $W/clip/masks
+echo "masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
 t0=$(date +%s)
 timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
   --timestamp run --vis tensorboard --max-num-iterations ${ITERS:-3000} --steps-per-eval-all-images 1000000 \
@@ -24,7 +27,7 @@ timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2
 echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
 python3 - <<'PY' 2>&1 | tee -a "$LOG"
 import glob, json, cv2, numpy as np
-est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
+est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")) or sorted(glob.glob("/tmp/job7/clip/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
 a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est]); b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
 print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), IoU vs given {(a & b).sum() / max((a | b).sum(), 1):.3f}")
 c = json.load(open(glob.glob("/tmp/job7/clip/sc4dgs/calibration.json")[0]))
