@@ -120,7 +120,8 @@ class MaskEstimatorConfig:
     refit_exclusion_passes: int = 1
     """Compute the masks again this many times (0: off; none without refit_translation), each pass refitting those
     translation directions without the pixels of the previous pass's final masks, grown by grow_fraction (the flows
-    are reused as far as flow_memory_gb holds them). A large mover before a far background pulls the refit towards
+    are reused as far as flow_memory_gb holds them, and the frames with nothing to leave out keep the previous
+    pass's residuals: their refits would be the same). A large mover before a far background pulls the refit towards
     its own motion, and the near static structure is then marked moving (s46 distant: the refit 22-48 degrees off
     on the frames where the ball is large, 2-5 degrees without its pixels; mask IoU 0.491 -> 0.885, bench/RESULTS.md
     issue 10). It helps only where the first pass caught part of the mover: one that marked the static structure

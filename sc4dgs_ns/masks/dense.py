@@ -727,7 +727,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     Returns:
         (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame, the share of occluded pixels, how many
-        passes ran: ``dense_passes``).
+        passes ran: ``dense_passes``, and how many frames a later pass took from the pass before: ``reused_frames``).
     """
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
@@ -826,15 +826,21 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     grow_px = max(1, int(round(config.grow_fraction * np.hypot(h, w))))
 
-    def masks_from(refit_excluded: np.ndarray | None) -> tuple[np.ndarray, list[float], np.ndarray]:
-        """Masks [N, H, W], the thresholds and where a residual was known [N, H, W], the translation refits
-        leaving out ``refit_excluded`` [N, H, W] bool (None: nothing)."""
+    steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
+
+    def masks_from(refit_excluded: np.ndarray | None, previous: tuple | None = None) -> tuple[np.ndarray, tuple]:
+        """Masks [N, H, W] and their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
+        thresholds), the translation refits leaving out ``refit_excluded`` [N, H, W] bool (None: nothing). A frame
+        with nothing to leave out takes its residuals from ``previous`` (an earlier pass's residuals): its refits,
+        and so everything up to its residual, would be the same."""
         scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
         known = np.zeros((n, h, w), bool)
-        thresholds = []
-        steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
+        thresholds: list[list[float]] = [[] for _ in range(n)]
         for i in range(n):
-            if misfit[i]:
+            reuse = previous is not None and refit_excluded is not None and not refit_excluded[i].any()
+            if misfit[i] or reuse:
+                if reuse:
+                    scaled[i], known[i], thresholds[i] = previous[0][i], previous[1][i], previous[2][i]
                 if progress is not None:
                     progress()
                 continue
@@ -847,7 +853,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
                 levels.append(np.where(reliable, residual / threshold, 0.0))
                 known[i] |= reliable
-                thresholds.append(threshold)
+                thresholds[i].append(threshold)
             scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
             if config.static_region_fraction > 0:  # tested only inside the regions drop_static_explained judges
                 region = scaled[i] > config.weak_fraction
@@ -897,17 +903,22 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                                backing, scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
         if config.dilation_px > 0:
             masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
-        return masks, thresholds, known
+        return masks, (scaled, known, thresholds)
 
-    masks, thresholds, known = masks_from(None)
-    passes = 1
-    for _ in range(refit_passes(config)):
+    masks, residuals = masks_from(None)
+    passes, reused = 1, 0
+    for k in range(refit_passes(config)):
         if not masks.any():  # nothing to leave out: the pass would repeat this one
+            if progress is not None:
+                for _ in range(n * (refit_passes(config) - k)):
+                    progress()
             break
-        masks, thresholds, known = masks_from(np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool)
-                                                        for m in masks]))
+        excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool) for m in masks])
+        reused += int(sum(not e.any() and not misfit[i] for i, e in enumerate(excluded)))
+        masks, residuals = masks_from(excluded, residuals)
         passes += 1
-    return masks, {"flow_threshold_px_median": float(np.median(thresholds)),
+    scaled, known, thresholds = residuals
+    return masks, {"flow_threshold_px_median": float(np.median([t for frame in thresholds for t in frame])),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
                    "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum()),
-                   "dense_passes": passes}
+                   "dense_passes": passes, "reused_frames": reused}

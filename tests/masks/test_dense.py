@@ -589,6 +589,28 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
     assert little_stats["flows_computed"] > stats["flows_computed"]
 
 
+def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first():
+    """The square of :func:`_moving_square` gone from the last frames (and no hold to carry it there): the first
+    pass marks nothing on them, so the second pass would refit their pairs exactly as the first did; it takes their
+    residuals from the first pass instead, and counts them."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, _ = _moving_square()
+    rgb[5:] = rgb[0].copy()
+    rgb[5:, 20:36, 10:26] = rgb[7, 0:16, 0:16]  # the wall where the square was in frame 0
+    n = len(rgb)
+    args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
+    config = replace(MaskEstimatorConfig(), hold_frames=0)
+    first, first_stats = densify_masks(*args, replace(config, refit_exclusion_passes=0))
+    empty = int((~first.any(axis=(1, 2))).sum())
+    second, second_stats = densify_masks(*args, replace(config, refit_exclusion_passes=1))
+    assert 0 < empty < n and first_stats["reused_frames"] == 0
+    assert second_stats["dense_passes"] == 2 and second_stats["reused_frames"] == empty
+    assert np.array_equal(first, second)
+
+
 def test_densify_masks_matches_brightness_between_frames():
     """The moving square under a lighting change (frames 0.8-1.2 x as bright): found with the brightness matched
     (IoU 0.84 measured with the default full-resolution flow, 0.69 with the half-resolution one), worse without it
