@@ -14,6 +14,7 @@ python3 -c "import cv2, torch, gsplat; print('cv2', cv2.__version__, 'torch', to
 W=/tmp/job7
 rm -rf $W; mkdir -p $W/clip
 cp .gpu/clip/clip.mp4 $W/clip/
+case "${MASKS:-auto}" in auto|given) ;; *) echo "MASKS must be auto or given, not $MASKS" | tee -a "$LOG"; exit 2;; esac
 [ "${MASKS:-auto}" = given ] && cp -r .gpu/data/davis-bmx-trees/masks $W/clip/masks
 echo "masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
 t0=$(date +%s)
@@ -27,9 +28,12 @@ timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2
 echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
 python3 - <<'PY' 2>&1 | tee -a "$LOG"
 import glob, json, cv2, numpy as np
-est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")) or sorted(glob.glob("/tmp/job7/clip/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
-a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est]); b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
-print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), IoU vs given {(a & b).sum() / max((a | b).sum(), 1):.3f}")
+est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
+if est:  # none in MASKS=given
+    a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est])
+    b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
+    print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), "
+          f"IoU vs given {(a & b).sum() / max((a | b).sum(), 1):.3f}")
 c = json.load(open(glob.glob("/tmp/job7/clip/sc4dgs/calibration.json")[0]))
 print("calibration:", {k: c[k] for k in c if k in ("motion", "focal_px", "mean_reprojection_error_px", "num_frames", "timings_s")})
 PY

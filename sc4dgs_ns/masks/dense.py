@@ -719,7 +719,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
             the regions carried by ``hold_track_backing``, and with ``track_seeds`` they seed a moving region on
             their frame or on a frame at most ``flow_gap_frames`` away; regions are also kept where they persist or
             have a strong residual.
-        progress: optional callable called once per frame and pass (:func:`refit_passes` + 1 passes at most).
+        progress: optional callable called once per frame and pass (:func:`refit_passes` + 1 passes; also for the
+            frames of a pass skipped as a repeat).
         misfit: ``[N]`` bool, the frames whose calibrated pose is not trusted (:func:`sc4dgs_ns.masks.estimate.
             misfit_shares`): their residuals are unknown (counted as occluded in the stats), their masks are the
             neighbouring frames' carried along the flow, and no frame is compared with them; ignored where every
@@ -828,19 +829,25 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
 
-    def masks_from(refit_excluded: np.ndarray | None, previous: tuple | None = None) -> tuple[np.ndarray, tuple]:
-        """Masks [N, H, W] and their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
-        thresholds), the translation refits leaving out ``refit_excluded`` [N, H, W] bool (None: nothing). A frame
-        with nothing to leave out takes its residuals from ``previous`` (an earlier pass's residuals): its refits,
-        and so everything up to its residual, would be the same."""
+    Residuals = tuple[np.ndarray, np.ndarray, list[list[float]]]  # scaled, known [N, H, W]; thresholds per frame
+
+    def masks_from(refit_excluded: np.ndarray | None, previous: Residuals | None = None
+                   ) -> tuple[np.ndarray, Residuals, int]:
+        """Masks [N, H, W], their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
+        thresholds) and how many frames took theirs from ``previous``, the translation refits leaving out
+        ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals
+        from ``previous`` (an earlier pass's residuals): its refits, and so everything up to its residual, would be
+        the same."""
         scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
         known = np.zeros((n, h, w), bool)
         thresholds: list[list[float]] = [[] for _ in range(n)]
+        reused = 0
         for i in range(n):
             reuse = previous is not None and refit_excluded is not None and not refit_excluded[i].any()
             if misfit[i] or reuse:
-                if reuse:
+                if not misfit[i]:
                     scaled[i], known[i], thresholds[i] = previous[0][i], previous[1][i], previous[2][i]
+                    reused += 1
                 if progress is not None:
                     progress()
                 continue
@@ -903,20 +910,19 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                                backing, scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
         if config.dilation_px > 0:
             masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
-        return masks, (scaled, known, thresholds)
+        return masks, (scaled, known, thresholds), reused
 
-    masks, residuals = masks_from(None)
+    masks, residuals, _ = masks_from(None)
     passes, reused = 1, 0
     for k in range(refit_passes(config)):
-        if not masks.any():  # nothing to leave out: the pass would repeat this one
+        excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool) for m in masks])
+        if not excluded[~misfit].any():  # nothing to leave out where a frame is judged: a repeat of this pass
             if progress is not None:
                 for _ in range(n * (refit_passes(config) - k)):
                     progress()
             break
-        excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool) for m in masks])
-        reused += int(sum(not e.any() and not misfit[i] for i, e in enumerate(excluded)))
-        masks, residuals = masks_from(excluded, residuals)
-        passes += 1
+        masks, residuals, reused_now = masks_from(excluded, residuals)
+        passes, reused = passes + 1, reused + reused_now
     scaled, known, thresholds = residuals
     return masks, {"flow_threshold_px_median": float(np.median([t for frame in thresholds for t in frame])),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,

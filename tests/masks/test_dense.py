@@ -590,16 +590,18 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
 
 
 def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first():
-    """The square of :func:`_moving_square` gone from the last frames (and no hold to carry it there): the first
-    pass marks nothing on them, so the second pass would refit their pairs exactly as the first did; it takes their
-    residuals from the first pass instead, and counts them."""
+    """The square of :func:`_moving_square` replaced by the static wall from frame 5 on (and no hold to carry it
+    there): the first pass marks nothing on some frame, so the second pass would refit its pairs exactly as the
+    first did; it takes that frame's residuals from the first pass instead, and counts it. (A static camera: the
+    refits change nothing, so a pass that reused too many frames would still give the same masks; the count is
+    what tells.)"""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
 
     rgb, _ = _moving_square()
     rgb[5:] = rgb[0].copy()
-    rgb[5:, 20:36, 10:26] = rgb[7, 0:16, 0:16]  # the wall where the square was in frame 0
+    rgb[5:, 20:36, 10:26] = rgb[7, 0:16, 0:16]  # a patch of the wall over the square's place in frame 0
     n = len(rgb)
     args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
     config = replace(MaskEstimatorConfig(), hold_frames=0)
@@ -609,6 +611,8 @@ def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first
     assert 0 < empty < n and first_stats["reused_frames"] == 0
     assert second_stats["dense_passes"] == 2 and second_stats["reused_frames"] == empty
     assert np.array_equal(first, second)
+    for key in ("occluded_fraction_mean", "flow_threshold_px_median"):
+        assert second_stats[key] == first_stats[key]
 
 
 def test_densify_masks_matches_brightness_between_frames():
