@@ -164,7 +164,7 @@ def generator_cameras_task(job: tuple[str, str, dict, str]) -> dict:
     rho_max = np.array([config.max_inverse_depth_factor / float(np.percentile(d[~m], 0.5))
                         for d, m in zip(depths, given_masks)])  # [N]
     tic = time.perf_counter()
-    masks, _ = densify_masks(load_frames(scene / "images").rgb, cameras.w2c, cameras.K()[0], rho_max,
+    masks, _, _ = densify_masks(load_frames(scene / "images").rgb, cameras.w2c, cameras.K()[0], rho_max,
                              [np.zeros((0, 2))] * len(rho_max), config)
     return {"scene": name, "variant": f"{variant}@gt", "iou": mask_iou(masks, given_masks),
             "est_pct": 100 * float(masks.mean()), "given_pct": 100 * float(given_masks.mean()),

@@ -359,8 +359,11 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
             frames = replace(frames, masks=estimated.masks)
             masks_summary.update(estimated.stats)
             timings["masks"] = time.perf_counter() - tic
+        calibration_frames = frames  # the estimated masks snapped within a narrower band (calibration_band_fraction)
+        if mask_source == "estimated" and estimated.calibration_masks is not None:
+            calibration_frames = replace(frames, masks=estimated.calibration_masks)
         tic = time.perf_counter()
-        points = extract_structural_points(frames, config.spe, progress=progress)
+        points = extract_structural_points(calibration_frames, config.spe, progress=progress)
         points.save(output_dir / TRACKS_FILE)
         write_track_pictures(frames, points, output_dir)
         timings["spe"] = time.perf_counter() - tic

@@ -197,6 +197,11 @@ class MaskEstimatorConfig:
     boundary_band_fraction: float = 0.04
     """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
     around their outline (0: off): the flow blurs an object's outline by a few pixels."""
+    calibration_band_fraction: float = 0.02
+    """The same snapping band for the masks the calibration uses (SPE candidates, the solver's points); the masks
+    written to sc4dgs/masks/ (training, the copy to correct) use boundary_band_fraction. The wider band lets GrabCut
+    take in a static box right behind a moving object, which costs the calibration static points; the narrower one
+    fills an object's outline less (bench/RESULTS.md issue 10)."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
@@ -252,6 +257,8 @@ class MaskEstimatorConfig:
             (self.temporal_window in (0, 1), "temporal_window", "must be 0 (off) or 1"),
             (_finite(self.boundary_band_fraction) and 0 <= self.boundary_band_fraction <= 0.2,
              "boundary_band_fraction", "must be in [0, 0.2]"),
+            (_finite(self.calibration_band_fraction) and 0 <= self.calibration_band_fraction <= 0.2,
+             "calibration_band_fraction", "must be in [0, 0.2]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
             (_finite(self.static_region_fraction) and 0 <= self.static_region_fraction < 1,
              "static_region_fraction", "must be in [0, 1) (0: off)"),

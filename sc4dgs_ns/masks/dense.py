@@ -709,7 +709,7 @@ def refit_passes(config: MaskEstimatorConfig) -> int:
 
 def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_depth: np.ndarray,
                   moving_xy: list[np.ndarray], config: MaskEstimatorConfig, progress=None,
-                  misfit: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+                  misfit: np.ndarray | None = None) -> tuple[np.ndarray, dict, np.ndarray]:
     """Pixel motion masks of a video.
 
     Args:
@@ -728,12 +728,14 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     Returns:
         (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame, the share of occluded pixels, how many
-        passes ran: ``dense_passes``, and how many frames a later pass took from the pass before: ``reused_frames``).
+        passes ran: ``dense_passes``, and how many frames a later pass took from the pass before: ``reused_frames``;
+        the masks for the calibration ``[N, H, W]`` bool: the same, snapped within ``calibration_band_fraction``).
     """
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
     if n < 2:
-        return np.zeros((n, h, w), bool), {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}
+        empty = np.zeros((n, h, w), bool)
+        return empty, {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}, empty
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
     misfit = np.zeros(n, bool) if misfit is None or np.all(misfit) else np.asarray(misfit, bool)
 
@@ -832,12 +834,12 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Residuals = tuple[np.ndarray, np.ndarray, list[list[float]]]  # scaled, known [N, H, W]; thresholds per frame
 
     def masks_from(refit_excluded: np.ndarray | None, previous: Residuals | None = None
-                   ) -> tuple[np.ndarray, Residuals, int]:
+                   ) -> tuple[np.ndarray, Residuals, int, Callable[[float], np.ndarray]]:
         """Masks [N, H, W], their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
-        thresholds) and how many frames took theirs from ``previous``, the translation refits leaving out
-        ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals
-        from ``previous`` (an earlier pass's residuals): its refits, and so everything up to its residual, would be
-        the same."""
+        thresholds), how many frames took theirs from ``previous`` and the final step (snapping, holding) at any
+        band, the translation refits leaving out ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with
+        nothing to leave out takes its residuals from ``previous`` (an earlier pass's residuals): its refits, and
+        so everything up to its residual, would be the same."""
         scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
         known = np.zeros((n, h, w), bool)
         thresholds: list[list[float]] = [[] for _ in range(n)]
@@ -900,19 +902,28 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                     if 0 <= j < n:
                         votes.append(warp_by_flow(raw[j].astype(np.float32), flow(i, j)[0]))
                 masks[i] = np.mean(votes, axis=0) >= 0.5
-        band_px = max(1, int(round(config.boundary_band_fraction * np.hypot(h, w))))
-        if config.boundary_band_fraction > 0:
-            masks = np.stack([refine_boundary(rgb[i], masks[i], band_px) for i in range(n)])
-        if config.hold_frames > 0:
-            refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if config.boundary_band_fraction > 0 else None
-            backing = np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing else None
-            masks = hold_masks(masks, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine,
-                               backing, scaled, known, config.hold_weak_fraction, config.hold_weak_contrast, grow_px)
-        if config.dilation_px > 0:
-            masks = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in masks])
-        return masks, (scaled, known, thresholds), reused
+        voted = masks
 
-    masks, residuals, _ = masks_from(None)
+        def finish(band_fraction: float) -> np.ndarray:
+            """The voted masks snapped to the colour edges within ``band_fraction`` of the diagonal, held, grown."""
+            out = voted
+            band_px = max(1, int(round(band_fraction * np.hypot(h, w))))
+            if band_fraction > 0:
+                out = np.stack([refine_boundary(rgb[i], out[i], band_px) for i in range(n)])
+            if config.hold_frames > 0:
+                refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if band_fraction > 0 else None
+                backing = (np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing
+                           else None)
+                out = hold_masks(out, persistent, lambda i, j: flow(i, j)[0], carry, config.hold_frames, refine,
+                                 backing, scaled, known, config.hold_weak_fraction, config.hold_weak_contrast,
+                                 grow_px)
+            if config.dilation_px > 0:
+                out = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in out])
+            return out
+
+        return finish(config.boundary_band_fraction), (scaled, known, thresholds), reused, finish
+
+    masks, residuals, _, finish = masks_from(None)
     passes, reused = 1, 0
     for k in range(refit_passes(config)):
         excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool) for m in masks])
@@ -921,10 +932,12 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 for _ in range(n * (refit_passes(config) - k)):
                     progress()
             break
-        masks, residuals, reused_now = masks_from(excluded, residuals)
+        masks, residuals, reused_now, finish = masks_from(excluded, residuals)
         passes, reused = passes + 1, reused + reused_now
+    calibration_masks = (masks if config.calibration_band_fraction == config.boundary_band_fraction
+                         else finish(config.calibration_band_fraction))
     scaled, known, thresholds = residuals
     return masks, {"flow_threshold_px_median": float(np.median([t for frame in thresholds for t in frame])),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
                    "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum()),
-                   "dense_passes": passes, "reused_frames": reused}
+                   "dense_passes": passes, "reused_frames": reused}, calibration_masks

@@ -29,6 +29,7 @@ class EstimatedMasks:
     masks: np.ndarray  # [N, H, W] bool, True = moving
     moving_tracks: np.ndarray  # [H_tracks] bool: tracks of the unmasked SPE flagged as moving
     stats: dict = field(default_factory=dict)
+    calibration_masks: np.ndarray | None = None  # [N, H, W] bool: the masks for the calibration (None: ``masks``)
 
 
 def drop_tracks(tracks: dict, drop: np.ndarray) -> tuple[dict, np.ndarray]:
@@ -205,10 +206,12 @@ def misfit_shares(tracks: dict, kept: np.ndarray, result: SolveResult, tolerance
 
 
 def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: SolveResult, kept: np.ndarray,
-                settings: MaskEstimatorConfig, threshold_px: float, progress=None) -> tuple[np.ndarray, dict]:
+                settings: MaskEstimatorConfig, threshold_px: float, progress=None
+                ) -> tuple[np.ndarray, dict, np.ndarray]:
     """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
     tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`, whose flagging threshold is
-    ``threshold_px``), and the dense stats."""
+    ``threshold_px``), the dense stats and the masks for the calibration [N, H, W] bool (:func:`sc4dgs_ns.masks.
+    dense.densify_masks`)."""
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
     if result.motion == "rotation":
         rho_max, range_flagged = rotation_max_inverse_depths(tracks, moving, result, settings), 0
@@ -218,8 +221,9 @@ def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: Solve
     moving_xy = [tracks["points_2d"][i][(tracks["point_ids"][i] >= 0) & moving[np.maximum(tracks["point_ids"][i], 0)]]
                  for i in range(len(rgb))]
     misfit = misfit_shares(tracks, kept, result, 3 * threshold_px) > settings.max_misfit_fraction
-    masks, stats = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings, progress=progress, misfit=misfit)
-    return masks, dict(stats, range_flagged_tracks=range_flagged)
+    masks, stats, calibration_masks = densify_masks(rgb, result.w2c, K, rho_max, moving_xy, settings,
+                                                    progress=progress, misfit=misfit)
+    return masks, dict(stats, range_flagged_tracks=range_flagged), calibration_masks
 
 
 def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
@@ -244,11 +248,12 @@ def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = F
 
         with Progress(transient=True) as bar:
             task = bar.add_task("motion masks (optical flow)", total=len(frames) * (1 + refit_passes(settings)))
-            masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px,
-                                             progress=lambda: bar.advance(task))
+            masks, dense_stats, calibration_masks = dense_masks(frames.rgb, tracks, moving, result, kept, settings,
+                                                                threshold_px, progress=lambda: bar.advance(task))
     else:
-        masks, dense_stats = dense_masks(frames.rgb, tracks, moving, result, kept, settings, threshold_px)
+        masks, dense_stats, calibration_masks = dense_masks(frames.rgb, tracks, moving, result, kept, settings,
+                                                            threshold_px)
     timings["dense"] = time.perf_counter() - tic
     stats.update(dense_stats, moving_tracks=int(moving.sum()), timings_s=timings)
-    return EstimatedMasks(masks=masks, moving_tracks=moving, stats=stats)
+    return EstimatedMasks(masks=masks, moving_tracks=moving, stats=stats, calibration_masks=calibration_masks)
 

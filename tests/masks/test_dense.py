@@ -462,7 +462,7 @@ def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     slab, mover = video["slab_masks"], video["mover_masks"]
 
     def scores(passes: int) -> tuple[float, float]:
-        masks, stats = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))
+        masks, stats, _ = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))
         assert stats["dense_passes"] == 1 + passes
         return (masks & slab).sum() / slab.sum(), (masks & mover).sum() / (masks | mover).sum()
 
@@ -581,8 +581,8 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
     w2c = np.repeat(np.eye(4)[None], n, 0)
     config = MaskEstimatorConfig()
     args = (rgb, w2c, K, np.zeros(n), [np.zeros((0, 2))] * n)
-    masks, stats = densify_masks(*args, config)
-    little, little_stats = densify_masks(*args, replace(config, flow_memory_gb=1e-9))
+    masks, stats, _ = densify_masks(*args, config)
+    little, little_stats, _ = densify_masks(*args, replace(config, flow_memory_gb=1e-9))
     iou = (masks & truth).sum() / (masks | truth).sum()
     assert iou > 0.6, iou
     assert np.array_equal(masks, little)
@@ -605,14 +605,33 @@ def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first
     n = len(rgb)
     args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
     config = replace(MaskEstimatorConfig(), hold_frames=0)
-    first, first_stats = densify_masks(*args, replace(config, refit_exclusion_passes=0))
+    first, first_stats, _ = densify_masks(*args, replace(config, refit_exclusion_passes=0))
     empty = int((~first.any(axis=(1, 2))).sum())
-    second, second_stats = densify_masks(*args, replace(config, refit_exclusion_passes=1))
+    second, second_stats, _ = densify_masks(*args, replace(config, refit_exclusion_passes=1))
     assert 0 < empty < n and first_stats["reused_frames"] == 0
     assert second_stats["dense_passes"] == 2 and second_stats["reused_frames"] == empty
     assert np.array_equal(first, second)
     for key in ("occluded_fraction_mean", "flow_threshold_px_median"):
         assert second_stats[key] == first_stats[key]
+
+
+def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band():
+    """The masks for the calibration come from the same residuals and regions, only snapped (and held) within
+    calibration_band_fraction: with the band of the written masks they are those masks, with another band the
+    masks the written ones would be at that band (a static camera: the second pass's refits change nothing)."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, truth = _moving_square()
+    n = len(rgb)
+    args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
+    config = MaskEstimatorConfig()
+    masks, _, same = densify_masks(*args, replace(config, calibration_band_fraction=config.boundary_band_fraction))
+    assert same is masks and masks.any()
+    wide, _, unsnapped = densify_masks(*args, replace(config, calibration_band_fraction=0.0))
+    assert np.array_equal(wide, masks)
+    assert np.array_equal(unsnapped, densify_masks(*args, replace(config, boundary_band_fraction=0.0))[0])
 
 
 def test_densify_masks_matches_brightness_between_frames():
@@ -632,8 +651,8 @@ def test_densify_masks_matches_brightness_between_frames():
     def iou(masks: np.ndarray) -> float:
         return (masks & truth).sum() / max((masks | truth).sum(), 1)
 
-    masks, stats = densify_masks(*args, MaskEstimatorConfig())
-    unmatched, unmatched_stats = densify_masks(*args, replace(MaskEstimatorConfig(), gain_tolerance=0.0))
+    masks, stats, _ = densify_masks(*args, MaskEstimatorConfig())
+    unmatched, unmatched_stats, _ = densify_masks(*args, replace(MaskEstimatorConfig(), gain_tolerance=0.0))
     assert stats["gain_matched_pairs"] > 0 and unmatched_stats["gain_matched_pairs"] == 0
     assert iou(masks) > 0.75 and iou(unmatched) < iou(masks) - 0.1
     coarse = replace(MaskEstimatorConfig(), flow_finest_scale=1)

@@ -124,10 +124,10 @@ def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
     _, counted = static_range_points(tracks, moving, result, kept, 0.5, MaskEstimatorConfig())
     assert counted == 6  # the slab's tracks, none of the mover's
     slab, mover = video["slab_masks"], video["mover_masks"]
-    old, _ = dense_masks(video["rgb"], tracks, moving, result, kept,
+    old, _, _ = dense_masks(video["rgb"], tracks, moving, result, kept,
                          MaskEstimatorConfig(range_track_error_factor=0.0), 0.5)
     assert (old & slab).sum() > 0.9 * slab.sum()  # measured 0.96-0.97 over fixture seeds 0-3
-    new, stats = dense_masks(video["rgb"], tracks, moving, result, kept, MaskEstimatorConfig(), 0.5)
+    new, stats, _ = dense_masks(video["rgb"], tracks, moving, result, kept, MaskEstimatorConfig(), 0.5)
     assert stats["range_flagged_tracks"] == 6
     assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0
     assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.71-0.87
@@ -158,13 +158,13 @@ def test_a_frame_whose_pose_misses_its_near_points_is_misfit_and_its_mask_comes_
     shifted = replace(result, w2c=w2c)
     shares = misfit_shares(tracks, kept, shifted, 1.5)
     assert shares[4] == pytest.approx(20 / 140) and np.all(np.delete(shares, 4) == 0)
-    masks, stats = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(), 0.5)
+    masks, stats, _ = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(), 0.5)
     assert stats["misfit_frames"] == 1
     mover = video["mover_masks"][4]
     assert (masks[4] & mover).sum() / (masks[4] | mover).sum() >= 0.7
-    unheld, _ = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(hold_frames=0), 0.5)
+    unheld, _, _ = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(hold_frames=0), 0.5)
     assert (unheld[4] & mover).sum() / (unheld[4] | mover).sum() >= 0.7  # carried from its neighbours alone
-    _, off = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(max_misfit_fraction=1.0),
+    _, off, _ = dense_masks(video["rgb"], tracks, moving, shifted, kept, MaskEstimatorConfig(max_misfit_fraction=1.0),
                          0.5)
     assert off["misfit_frames"] == 0
 
@@ -213,7 +213,7 @@ def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkey
 
     def fake_densify(rgb, w2c, K, max_inverse_depth, moving_xy, config, progress=None, misfit=None):
         seen["rho"] = max_inverse_depth
-        return np.zeros(rgb.shape[:3], bool), {}
+        return np.zeros(rgb.shape[:3], bool), {}, np.zeros(rgb.shape[:3], bool)
 
     monkeypatch.setattr(estimate_module, "densify_masks", fake_densify)
     rgb = np.zeros((n, 8, 8, 3), np.uint8)

@@ -28,6 +28,7 @@ def test_defaults_validate():
     ("max_inverse_depth_factor", 0.5, "--config.masks-estimator.max-inverse-depth-factor"),
     ("temporal_window", 3, "--config.masks-estimator.temporal-window"),
     ("boundary_band_fraction", -0.1, "--config.masks-estimator.boundary-band-fraction"),
+    ("calibration_band_fraction", 0.5, "--config.masks-estimator.calibration-band-fraction"),
     ("persistence_fraction", 1.5, "--config.masks-estimator.persistence-fraction"),
     ("persistence_min_median", 0.5, "--config.masks-estimator.persistence-min-median"),
     ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
