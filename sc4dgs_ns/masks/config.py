@@ -201,7 +201,9 @@ class MaskEstimatorConfig:
     """The same snapping band for the masks the calibration uses (SPE candidates, the solver's points); the masks
     written to sc4dgs/masks/ (training, the copy to correct) use boundary_band_fraction. The wider band lets GrabCut
     take in a static box right behind a moving object, which costs the calibration static points; the narrower one
-    fills an object's outline less (bench/RESULTS.md issue 10)."""
+    fills an object's outline less. On the 36 varied scenes of seeds 41-46 the calibrations within 1.5x of the
+    given-mask ones went from 25 to 30 (strict) and from 35 to 36 (the test rule), the written masks unchanged; 0.02
+    for the written masks too cost their IoU (tuning mean 0.9629 -> 0.9358, bench/RESULTS.md issue 10)."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
