@@ -54,7 +54,8 @@ OUTPUT_MARKERS = (CALIBRATION_FILE, TRACKS_FILE)
 EXACT_MODES = ("RGB", "L")
 """PIL modes whose pixels nerfstudio's loader (``np.array(Image.open(f), dtype=uint8)``) reads as we do."""
 MASKS_DIR_NAME = "masks"
-"""The masks the calibration used, as ``<output>/masks/<frame name>.png`` (0 = static, 255 = moving)."""
+"""The given or estimated masks, as ``<output>/masks/<frame name>.png`` (0 = static, 255 = moving; estimated ones
+are snapped wider than those the calibration used, see ``MaskEstimatorConfig.calibration_band_fraction``)."""
 
 
 @dataclass(frozen=True)

@@ -260,8 +260,9 @@ class CalibrationConfig:
     """Paper-mode settings."""
     masks: Literal["auto", "given", "none"] = "auto"
     """Motion masks: auto uses the scene's masks/ when it has one and estimates them otherwise (no learned
-    weights: sc4dgs_ns/masks/); given requires masks/; none calibrates on every point. The masks used are written
-    to <output>/masks/ (copy a corrected folder to <scene>/masks/ to have it used)."""
+    weights: sc4dgs_ns/masks/); given requires masks/; none calibrates on every point. The masks are written to
+    <output>/masks/ (copy a corrected folder to <scene>/masks/ to have it used; the calibration then uses it as it
+    is, where estimated masks reach it snapped less far: calibration_band_fraction)."""
     masks_estimator: MaskEstimatorConfig = field(default_factory=MaskEstimatorConfig)
     """Settings of the motion-mask estimation (masks=auto without masks/)."""
     min_points_per_frame: int = 8

@@ -365,7 +365,7 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
         tic = time.perf_counter()
         points = extract_structural_points(calibration_frames, config.spe, progress=progress)
         points.save(output_dir / TRACKS_FILE)
-        write_track_pictures(frames, points, output_dir)
+        write_track_pictures(calibration_frames, points, output_dir)  # the masks its points were drawn around
         timings["spe"] = time.perf_counter() - tic
         tic = time.perf_counter()
         result, obs = solve_tracks(tracks_dict(points), config, progress=progress,

@@ -198,8 +198,9 @@ class MaskEstimatorConfig:
     """Snap the masks to the colour edges (OpenCV GrabCut) within a band of this fraction of the image diagonal
     around their outline (0: off): the flow blurs an object's outline by a few pixels."""
     calibration_band_fraction: float = 0.02
-    """The same snapping band for the masks the calibration uses (SPE candidates, the solver's points); the masks
-    written to sc4dgs/masks/ (training, the copy to correct) use boundary_band_fraction. The wider band lets GrabCut
+    """The same snapping band (GrabCut and the hold's snapping; 0: off) for the estimated masks the calibration uses
+    (SPE candidates, the solver's points); the masks written to <output>/masks/ (training, the copy to correct) use
+    boundary_band_fraction. Given masks are used as they are. The wider band lets GrabCut
     take in a static box right behind a moving object, which costs the calibration static points; the narrower one
     fills an object's outline less. On the 36 varied scenes of seeds 41-46 the calibrations within 1.5x of the
     given-mask ones went from 25 to 30 (strict) and from 35 to 36 (the test rule), the written masks unchanged; 0.02

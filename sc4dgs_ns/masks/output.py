@@ -1,4 +1,5 @@
-"""Write the motion masks a calibration used: ``<output>/masks/<frame name>.png`` (uint8, 0 = static, 255 =
+"""Write a calibration's motion masks (given, or estimated: those for the training):
+``<output>/masks/<frame name>.png`` (uint8, 0 = static, 255 =
 moving; the format ``sc4dgs_ns.frames`` reads as a scene's ``masks/``) and the contact sheet ``<output>/masks.png``
 (frames with the moving area tinted)."""
 

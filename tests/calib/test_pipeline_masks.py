@@ -1,6 +1,6 @@
 """Masks in the calibration pipeline: auto estimates them for a scene without masks/ (the large crossing object
 of sc4dgs-synth --object-path cross must then not corrupt the cameras), given uses the scene's, none uses none;
-the masks used are written to <output>/masks/ (readable back as a scene's masks/), drawn in masks.png, recorded
+the masks are written to <output>/masks/ (readable back as a scene's masks/), drawn in masks.png, recorded
 in calibration.json and in the cache manifest."""
 
 from __future__ import annotations

@@ -630,8 +630,14 @@ def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band(
     masks, _, same = densify_masks(*args, replace(config, calibration_band_fraction=config.boundary_band_fraction))
     assert same is masks and masks.any()
     wide, _, unsnapped = densify_masks(*args, replace(config, calibration_band_fraction=0.0))
-    assert np.array_equal(wide, masks)
+    assert np.array_equal(wide, masks) and not np.array_equal(unsnapped, wide)
     assert np.array_equal(unsnapped, densify_masks(*args, replace(config, boundary_band_fraction=0.0))[0])
+    video = planes_video(mover_step=0.1, mover_size_m=1.8, seed=0)  # two passes that differ: the last one's finish
+    n = len(video["rgb"])
+    args = (video["rgb"], video["w2c"], video["K"], np.full(n, 1.5 / video["near_depth"]), [np.zeros((0, 2))] * n)
+    masks, _, again = densify_masks(*args, replace(config, calibration_band_fraction=config.boundary_band_fraction
+                                                   + 1e-12))
+    assert again is not masks and np.array_equal(again, masks)
 
 
 def test_densify_masks_matches_brightness_between_frames():
