@@ -21,7 +21,8 @@ the appearance clearly better than the flow does (:func:`static_photometric_erro
 (:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
 frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`) and held through the frames
 where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as moving still
-mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`).
+mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`). The snapping
+and holding run a second time within a narrower band for the masks the calibration uses.
 """
 
 from __future__ import annotations
