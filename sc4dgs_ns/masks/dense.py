@@ -736,6 +736,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     greys = [grey(f) for f in rgb]
     if n < 2:
         empty = np.zeros((n, h, w), bool)
+        if progress is not None:
+            for _ in range(n * (refit_passes(config) + 1)):
+                progress()
         return empty, {"flow_threshold_px_median": float("nan"), "occluded_fraction_mean": 1.0}, empty
     gap = max(1, min(config.flow_gap_frames, n // 2))  # every frame has a partner gap frames away
     misfit = np.zeros(n, bool) if misfit is None or np.all(misfit) else np.asarray(misfit, bool)

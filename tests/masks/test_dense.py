@@ -615,6 +615,28 @@ def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first
         assert second_stats[key] == first_stats[key]
 
 
+@pytest.mark.parametrize("frames", [1, 10])
+def test_densify_masks_reports_every_frame_of_every_pass(frames):
+    """The progress callback runs once per frame and pass (:func:`refit_passes` + 1), so a bar sized by it
+    completes: with a single frame (nothing to compare) and where the second pass is skipped (a static video:
+    nothing to leave out), as on a video with a mover."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks, refit_passes
+
+    rgb, _ = _moving_square()
+    rgb = rgb[:frames]
+    if frames > 1:
+        rgb[:] = rgb[0]
+    n = len(rgb)
+    config = replace(MaskEstimatorConfig(), refit_exclusion_passes=1)
+    calls = []
+    masks, _, _ = densify_masks(rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n,
+                                config, progress=lambda: calls.append(1))
+    assert not masks.any()
+    assert len(calls) == n * (refit_passes(config) + 1) == 2 * n
+
+
 def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band():
     """The masks for the calibration come from the same residuals and regions, only snapped (and held) within
     calibration_band_fraction: with the band of the written masks they are those masks, with another band the
