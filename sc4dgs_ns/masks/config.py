@@ -205,6 +205,16 @@ class MaskEstimatorConfig:
     fills an object's outline less. On the 36 varied scenes of seeds 41-46 the calibrations within 1.5x of the
     given-mask ones went from 25 to 30 (strict) and from 35 to 36 (the test rule), the written masks unchanged; 0.02
     for the written masks too cost their IoU (tuning mean 0.9629 -> 0.9358, bench/RESULTS.md issue 10)."""
+    snap_static_fraction: float = 0.3
+    """For the masks written to <output>/masks/, GrabCut leaves out as surely static the pixels more than 2 px outside
+    a found mask (4 px with flow_finest_scale 1) whose background residual stays under this fraction of its
+    threshold in every comparison (both directions, every gap, and the depth consistency; a comparison where the
+    pixel's flow is unreliable does not count; 0: off). Judging by colour, GrabCut can take in a static region of
+    the mover's colour that touches it (brick cells beside a sphere); the flow says where it may not reach. Not in
+    the hold's snapping (an object is held where it barely moves, so its own pixels would count as static), nor for
+    the masks the calibration uses and the second pass's refits leave out: smaller masks there let points near a
+    mover's outline in (on DAVIS the calibration turned from a rotation at 966.3 px to a translation at 944.4 px,
+    given masks 978.4 px). Measured in bench/RESULTS.md issue 10."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
@@ -262,6 +272,8 @@ class MaskEstimatorConfig:
              "boundary_band_fraction", "must be in [0, 0.2]"),
             (_finite(self.calibration_band_fraction) and 0 <= self.calibration_band_fraction <= 0.2,
              "calibration_band_fraction", "must be in [0, 0.2]"),
+            (_finite(self.snap_static_fraction) and 0 <= self.snap_static_fraction <= 1, "snap_static_fraction",
+             "must be in [0, 1]"),
             (self.dilation_px >= 0, "dilation_px", "must be >= 0"),
             (_finite(self.static_region_fraction) and 0 <= self.static_region_fraction < 1,
              "static_region_fraction", "must be in [0, 1) (0: off)"),

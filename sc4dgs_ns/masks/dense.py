@@ -19,10 +19,12 @@ dragged at an occlusion edge). A region where, in many pixels, a static depth ex
 the appearance clearly better than the flow does (:func:`static_photometric_error`) is a flow error and is dropped
 (:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
 (:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
-frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`) and held through the frames
-where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as moving still
-mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`). The snapping
-and holding run a second time within a narrower band for the masks the calibration uses.
+frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`; for the masks written, not
+more than a few pixels into what fits a static point in every comparison, :func:`quiet_pixels`) and held through
+the frames where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as
+moving still mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`).
+The snapping and holding run a second time within a narrower band, and with GrabCut free to go into the quiet
+pixels, for the masks the calibration uses.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ from sc4dgs_ns.geometry import pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 
 MIN_Z = 1e-6
+SNAP_STATIC_MARGIN_PX = 2
+"""How far outside a found mask GrabCut may take pixels whose flow fits a static point (the flow's blur at an
+outline, at full-resolution flow; twice that per coarser finest level); beyond it they are left static
+(:attr:`MaskEstimatorConfig.snap_static_fraction`)."""
 
 
 def grey(rgb: np.ndarray) -> np.ndarray:
@@ -670,13 +676,14 @@ def _disk(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
 
-def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 3) -> np.ndarray:
+def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 3,
+                    static: np.ndarray | None = None) -> np.ndarray:
     """``mask`` ``[H, W]`` bool snapped to the colour edges of ``rgb`` ``[H, W, 3]`` uint8 (OpenCV GrabCut): the
-    mask eroded by ``band_px // 2`` is surely moving, the pixels more than ``band_px`` outside it surely static,
-    between them GrabCut decides from colour models of both sides (the flow blurs an object's outline by a few
-    pixels). Runs on the bounding box of the band plus a margin of static pixels. GrabCut's k-means draws from
-    OpenCV's per-thread RNG, which is reset to its initial state first: the result depends on the inputs alone, not
-    on what ran before in the process."""
+    mask eroded by ``band_px // 2`` is surely moving, the pixels more than ``band_px`` outside it surely static, and
+    so are those of ``static`` ``[H, W]`` bool outside it; between them GrabCut decides from colour models of both
+    sides (the flow blurs an object's outline by a few pixels). Runs on the bounding box of the band plus a margin
+    of static pixels. GrabCut's k-means draws from OpenCV's per-thread RNG, which is reset to its initial state
+    first: the result depends on the inputs alone, not on what ran before in the process."""
     if mask.sum() < 16 or band_px < 1:
         return mask
     h, w = mask.shape
@@ -688,6 +695,8 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
     crop = mask[r0:r1, c0:c1]
     labels = np.full(crop.shape, cv2.GC_BGD, np.uint8)
     labels[ring[r0:r1, c0:c1]] = cv2.GC_PR_BGD
+    if static is not None:
+        labels[static[r0:r1, c0:c1] & ~crop] = cv2.GC_BGD
     labels[crop] = cv2.GC_PR_FGD
     labels[cv2.erode(crop.astype(np.uint8), _disk(max(band_px // 2, 1))).astype(bool)] = cv2.GC_FGD
     if not (labels == cv2.GC_BGD).any() or not (labels == cv2.GC_FGD).any():
@@ -699,6 +708,16 @@ def refine_boundary(rgb: np.ndarray, mask: np.ndarray, band_px: int, iterations:
     out = np.zeros_like(mask)
     out[r0:r1, c0:c1] = (labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD)
     return out
+
+
+def quiet_pixels(comparisons: list[np.ndarray], known: np.ndarray, fraction: float) -> np.ndarray:
+    """``[H, W]`` bool: the pixels reliable in some comparison (``known`` ``[H, W]`` bool) whose background residual
+    stays under ``fraction`` in every one of ``comparisons`` (each ``[H, W]``, in threshold units; 0 where that
+    comparison's flow is unreliable, so it does not count; inf where no static point could be seen there): their
+    flow fits a static point whichever frame they are compared with."""
+    if not comparisons:
+        return np.zeros(known.shape, bool)
+    return known & (np.max(np.stack(comparisons), axis=0) < fraction)
 
 
 def refit_passes(config: MaskEstimatorConfig) -> int:
@@ -730,7 +749,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Returns:
         (masks ``[N, H, W]`` bool, True = moving; stats: threshold per frame, the share of occluded pixels, how many
         passes ran: ``dense_passes``, and how many frames a later pass took from the pass before: ``reused_frames``;
-        the masks for the calibration ``[N, H, W]`` bool: the same, snapped within ``calibration_band_fraction``).
+        the masks for the calibration ``[N, H, W]`` bool: the same, snapped within ``calibration_band_fraction``
+        and into the quiet pixels too, as the second pass's refits leave out).
     """
     n, h, w = rgb.shape[:3]
     greys = [grey(f) for f in rgb]
@@ -835,29 +855,32 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
 
     steps = [gap * 2 ** k for k in range(config.flow_gap_levels) if gap * 2 ** k < n]
 
-    Residuals = tuple[np.ndarray, np.ndarray, list[list[float]]]  # scaled, known [N, H, W]; thresholds per frame
+    # scaled, known [N, H, W]; thresholds per frame; quiet [N, H, W] bool
+    Residuals = tuple[np.ndarray, np.ndarray, list[list[float]], np.ndarray]
 
     def masks_from(refit_excluded: np.ndarray | None, previous: Residuals | None = None
                    ) -> tuple[np.ndarray, Residuals, int, Callable[[float], np.ndarray]]:
         """Masks [N, H, W], their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
-        thresholds), how many frames took theirs from ``previous`` and the final step (snapping, holding) at any
-        band, the translation refits leaving out ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with
-        nothing to leave out takes its residuals from ``previous`` (an earlier pass's residuals): its refits, and
-        so everything up to its residual, would be the same."""
+        thresholds, quiet [N, H, W] bool: :func:`quiet_pixels`), how many frames took theirs from ``previous`` and
+        the final step (snapping, holding) at any band, the translation refits leaving out ``refit_excluded``
+        [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals from ``previous`` (an
+        earlier pass's residuals): its refits, and so everything up to its residual, would be the same."""
         scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
         known = np.zeros((n, h, w), bool)
+        quiet = np.zeros((n, h, w), bool)
         thresholds: list[list[float]] = [[] for _ in range(n)]
         reused = 0
         for i in range(n):
             reuse = previous is not None and refit_excluded is not None and not refit_excluded[i].any()
             if misfit[i] or reuse:
                 if not misfit[i]:
-                    scaled[i], known[i], thresholds[i] = previous[0][i], previous[1][i], previous[2][i]
+                    scaled[i], known[i], thresholds[i], quiet[i] = (part[i] for part in previous)
                     reused += 1
                 if progress is not None:
                     progress()
                 continue
             levels, pairs = [], []
+            comparisons = []  # [H, W] each pair's residual and each gap's (with the depth consistency)
             for level, step in enumerate(steps):
                 residual, reliable, pairs_step = residual_at(i, step, level < config.depth_consistency_levels,
                                                          None if refit_excluded is None else refit_excluded[i])
@@ -865,9 +888,11 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 sigma = 1.4826 * float(np.median(residual[reliable])) if reliable.any() else 0.0
                 threshold = max(config.min_flow_residual_px, config.flow_sigmas * sigma)
                 levels.append(np.where(reliable, residual / threshold, 0.0))
+                comparisons += [residual_ij / threshold for _, _, residual_ij, _, _ in pairs_step] + [levels[-1]]
                 known[i] |= reliable
                 thresholds[i].append(threshold)
             scaled[i] = combine_gaps(np.stack(levels), config.gap_growth_cap)
+            quiet[i] = quiet_pixels(comparisons, known[i], config.snap_static_fraction)
             if config.static_region_fraction > 0:  # tested only inside the regions drop_static_explained judges
                 region = scaled[i] > config.weak_fraction
                 tested, better = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
@@ -908,12 +933,15 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 masks[i] = np.mean(votes, axis=0) >= 0.5
         voted = masks
 
-        def finish(band_fraction: float) -> np.ndarray:
-            """The voted masks snapped to the colour edges within ``band_fraction`` of the diagonal, held, grown."""
+        def finish(band_fraction: float, keep_quiet_out: bool = False) -> np.ndarray:
+            """The voted masks snapped to the colour edges within ``band_fraction`` of the diagonal (with
+            ``keep_quiet_out`` not more than :data:`SNAP_STATIC_MARGIN_PX` into the quiet pixels), held, grown."""
             out = voted
             band_px = max(1, int(round(band_fraction * np.hypot(h, w))))
             if band_fraction > 0:
-                out = np.stack([refine_boundary(rgb[i], out[i], band_px) for i in range(n)])
+                margin = _disk(SNAP_STATIC_MARGIN_PX * 2 ** config.flow_finest_scale)
+                out = np.stack([refine_boundary(rgb[i], out[i], band_px, static=quiet[i] & ~cv2.dilate(
+                    out[i].astype(np.uint8), margin).astype(bool) if keep_quiet_out else None) for i in range(n)])
             if config.hold_frames > 0:
                 refine = (lambda i, m: refine_boundary(rgb[i], m, band_px)) if band_fraction > 0 else None
                 backing = (np.stack([_marks(moving_xy[i], h, w) for i in range(n)]) if config.hold_track_backing
@@ -925,7 +953,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 out = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in out])
             return out
 
-        return finish(config.boundary_band_fraction), (scaled, known, thresholds), reused, finish
+        return finish(config.boundary_band_fraction), (scaled, known, thresholds, quiet), reused, finish
 
     masks, residuals, _, finish = masks_from(None)
     passes, reused = 1, 0
@@ -940,7 +968,9 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         passes, reused = passes + 1, reused + reused_now
     calibration_masks = (masks if config.calibration_band_fraction == config.boundary_band_fraction
                          else finish(config.calibration_band_fraction))
-    scaled, known, thresholds = residuals
+    if config.snap_static_fraction > 0:  # the written masks only: the refits and the calibration keep the wider ones
+        masks = finish(config.boundary_band_fraction, keep_quiet_out=True)
+    scaled, known, thresholds, _ = residuals
     return masks, {"flow_threshold_px_median": float(np.median([t for frame in thresholds for t in frame])),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
                    "gain_matched_pairs": sum(g != 1.0 for g in gains.values()), "misfit_frames": int(misfit.sum()),

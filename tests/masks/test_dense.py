@@ -222,6 +222,25 @@ def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
     assert not refine_boundary(rgb, np.zeros((H, W), bool), band_px=5).any()
 
 
+def test_refine_boundary_leaves_the_pixels_shown_static_outside():
+    """A red disc moving in front of a red static box it touches: GrabCut, judging by colour, takes the box in
+    with the disc; told that the box's pixels are static (a flow that follows the static background there), it
+    snaps to the disc alone, which it still fills from a mask 2 px too small."""
+    rgb = np.repeat(np.where((np.arange(W) // 8 % 2)[None, :, None] == 0, [40, 120, 200], [60, 180, 90])
+                    .astype(np.uint8), H, 0)
+    rows, cols = np.mgrid[:H, :W]
+    radius = np.hypot(rows - 30, cols - 40)
+    disc = radius <= 12
+    box = (rows >= 22) & (rows < 38) & (cols >= 50) & (cols < 60) & ~disc
+    rgb[disc | box] = [220, 40, 40]
+    mask = radius <= 10
+    taken = refine_boundary(rgb, mask, band_px=12)
+    assert (taken & box).sum() > 0.5 * box.sum()
+    refined = refine_boundary(rgb, mask, band_px=12, static=box)
+    assert not (refined & box).any()
+    assert (refined & disc).sum() / (refined | disc).sum() > 0.93
+
+
 def test_refine_boundary_does_not_depend_on_what_ran_before():
     """GrabCut's k-means draws from OpenCV's shared RNG: on colour noise, where its start matters, the same call
     gives the same mask after other OpenCV work moved the RNG on."""
@@ -589,6 +608,50 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
     assert little_stats["flows_computed"] > stats["flows_computed"]
 
 
+def test_quiet_pixels_fit_a_static_point_in_every_comparison_that_sees_them():
+    """A pixel is quiet where every comparison that judges it finds it under the fraction: one comparison above
+    it, or no static point there (inf), and it is not; one whose flow is unreliable there (0) does not count; an
+    unreliable pixel, or a fraction of 0, gives none."""
+    from sc4dgs_ns.masks.dense import quiet_pixels
+
+    low, high, unjudged = np.full((2, 3), 0.1), np.full((2, 3), 0.5), np.zeros((2, 3))
+    low[0, 2] = np.inf
+    known = np.ones((2, 3), bool)
+    known[1, 1] = False
+    quiet = quiet_pixels([low, unjudged], known, 0.3)
+    assert quiet.tolist() == [[True, True, False], [True, False, True]]
+    assert not quiet_pixels([low, high], known, 0.3).any()
+    assert not quiet_pixels([low, unjudged], known, 0.0).any()
+    assert not quiet_pixels([], known, 0.3).any()
+
+
+def test_densify_masks_does_not_snap_onto_a_static_strip_of_the_movers_colour():
+    """The square of :func:`_moving_square` and a static strip right below its path, both tinted red, snapped within
+    a wide band: GrabCut alone takes most of the strip in with the square; with snap_static_fraction the strip's
+    flow, which fits the static wall in every comparison, keeps it out."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, truth = _moving_square()
+    n = len(rgb)
+    strip = np.zeros((H, W), bool)
+    strip[36:44, 8:60] = True
+    rgb = rgb.astype(np.float32)
+    for i in range(n):
+        red = truth[i] | strip
+        rgb[i][red] = rgb[i][red] * [1.0, 0.35, 0.35] + [80, 0, 0]
+    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
+    config = replace(MaskEstimatorConfig(), boundary_band_fraction=0.12)
+    taken, _, _ = densify_masks(*args, replace(config, snap_static_fraction=0.0))
+    kept_out, _, _ = densify_masks(*args, config)
+    assert (taken & strip).sum() > 0.5 * n * strip.sum()
+    near = np.stack([cv2.dilate(t.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool) for t in truth])
+    assert not (kept_out & strip & ~near).any()  # GrabCut may take the strip's pixels within 2 px of the mask
+    assert (kept_out & truth).sum() / (kept_out | truth).sum() > 0.95
+
+
 def test_a_second_pass_takes_the_frames_with_nothing_to_leave_out_from_the_first():
     """The square of :func:`_moving_square` replaced by the static wall from frame 5 on (and no hold to carry it
     there): the first pass marks nothing on some frame, so the second pass would refit its pairs exactly as the
@@ -640,7 +703,9 @@ def test_densify_masks_reports_every_frame_of_every_pass(frames):
 def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band():
     """The masks for the calibration come from the same residuals and regions, only snapped (and held) within
     calibration_band_fraction: with the band of the written masks they are those masks, with another band the
-    masks the written ones would be at that band (a static camera: the second pass's refits change nothing)."""
+    masks the written ones would be at that band (a static camera: the second pass's refits change nothing). The
+    written masks alone keep GrabCut out of the quiet pixels (snap_static_fraction, off here but for the last
+    check): the calibration's masks are the same with it or without."""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
@@ -648,7 +713,7 @@ def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band(
     rgb, truth = _moving_square()
     n = len(rgb)
     args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n), [np.zeros((0, 2))] * n)
-    config = MaskEstimatorConfig()
+    config = replace(MaskEstimatorConfig(), snap_static_fraction=0.0)
     masks, _, same = densify_masks(*args, replace(config, calibration_band_fraction=config.boundary_band_fraction))
     assert same is masks and masks.any()
     wide, _, unsnapped = densify_masks(*args, replace(config, calibration_band_fraction=0.0))
@@ -660,6 +725,9 @@ def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band(
     masks, _, again = densify_masks(*args, replace(config, calibration_band_fraction=config.boundary_band_fraction
                                                    + 1e-12))
     assert again is not masks and np.array_equal(again, masks)
+    written, _, calibration = densify_masks(*args, MaskEstimatorConfig())
+    assert np.array_equal(calibration, densify_masks(*args, config)[2])
+    assert written.sum() < masks.sum()  # the quiet pixels kept out of the written ones
 
 
 def test_densify_masks_matches_brightness_between_frames():

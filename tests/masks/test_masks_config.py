@@ -29,6 +29,7 @@ def test_defaults_validate():
     ("temporal_window", 3, "--config.masks-estimator.temporal-window"),
     ("boundary_band_fraction", -0.1, "--config.masks-estimator.boundary-band-fraction"),
     ("calibration_band_fraction", 0.5, "--config.masks-estimator.calibration-band-fraction"),
+    ("snap_static_fraction", 1.5, "--config.masks-estimator.snap-static-fraction"),
     ("persistence_fraction", 1.5, "--config.masks-estimator.persistence-fraction"),
     ("persistence_min_median", 0.5, "--config.masks-estimator.persistence-min-median"),
     ("hold_frames", -1, "--config.masks-estimator.hold-frames"),
