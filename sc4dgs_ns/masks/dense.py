@@ -29,6 +29,7 @@ pixels, for the masks the calibration uses.
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from typing import Callable
 
@@ -859,12 +860,13 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Residuals = tuple[np.ndarray, np.ndarray, list[list[float]], np.ndarray]
 
     def masks_from(refit_excluded: np.ndarray | None, previous: Residuals | None = None
-                   ) -> tuple[np.ndarray, Residuals, int, Callable[[float], np.ndarray]]:
-        """Masks [N, H, W], their residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its
-        thresholds, quiet [N, H, W] bool: :func:`quiet_pixels`), how many frames took theirs from ``previous`` and
-        the final step (snapping, holding) at any band, the translation refits leaving out ``refit_excluded``
-        [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals from ``previous`` (an
-        earlier pass's residuals): its refits, and so everything up to its residual, would be the same."""
+                   ) -> tuple[Residuals, int, Callable[..., np.ndarray]]:
+        """The residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its thresholds, quiet
+        [N, H, W] bool: :func:`quiet_pixels`), how many frames took theirs from ``previous`` and the masks' final
+        step (snapping, holding; at any band, computed once per setting), the translation refits leaving out
+        ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals
+        from ``previous`` (an earlier pass's residuals): its refits, and so everything up to its residual, would be
+        the same."""
         scaled = np.zeros((n, h, w), np.float32)  # residual in units of its threshold, the largest over the gaps
         known = np.zeros((n, h, w), bool)
         quiet = np.zeros((n, h, w), bool)
@@ -933,7 +935,8 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 masks[i] = np.mean(votes, axis=0) >= 0.5
         voted = masks
 
-        def finish(band_fraction: float, keep_quiet_out: bool = False) -> np.ndarray:
+        @functools.cache
+        def finish(band_fraction: float, keep_quiet_out: bool) -> np.ndarray:
             """The voted masks snapped to the colour edges within ``band_fraction`` of the diagonal (with
             ``keep_quiet_out`` not more than :data:`SNAP_STATIC_MARGIN_PX` into the quiet pixels), held, grown."""
             out = voted
@@ -953,23 +956,23 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
                 out = np.stack([cv2.dilate(m.astype(np.uint8), _disk(config.dilation_px)).astype(bool) for m in out])
             return out
 
-        return finish(config.boundary_band_fraction), (scaled, known, thresholds, quiet), reused, finish
+        return (scaled, known, thresholds, quiet), reused, finish
 
-    masks, residuals, _, finish = masks_from(None)
+    residuals, _, finish = masks_from(None)
     passes, reused = 1, 0
     for k in range(refit_passes(config)):
-        excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool) for m in masks])
+        excluded = np.stack([cv2.dilate(m.astype(np.uint8), _disk(grow_px)).astype(bool)
+                             for m in finish(config.boundary_band_fraction, False)])
         if not excluded[~misfit].any():  # nothing to leave out where a frame is judged: a repeat of this pass
             if progress is not None:
                 for _ in range(n * (refit_passes(config) - k)):
                     progress()
             break
-        masks, residuals, reused_now, finish = masks_from(excluded, residuals)
+        residuals, reused_now, finish = masks_from(excluded, residuals)
         passes, reused = passes + 1, reused + reused_now
-    calibration_masks = (masks if config.calibration_band_fraction == config.boundary_band_fraction
-                         else finish(config.calibration_band_fraction))
-    if config.snap_static_fraction > 0:  # the written masks only: the refits and the calibration keep the wider ones
-        masks = finish(config.boundary_band_fraction, keep_quiet_out=True)
+    calibration_masks = finish(config.calibration_band_fraction, False)
+    # the written masks only keep out of the quiet pixels: the refits and the calibration keep the wider ones
+    masks = finish(config.boundary_band_fraction, config.snap_static_fraction > 0)
     scaled, known, thresholds, _ = residuals
     return masks, {"flow_threshold_px_median": float(np.median([t for frame in thresholds for t in frame])),
                    "occluded_fraction_mean": float(1 - known.mean()), "flows_computed": flow.computed,
