@@ -162,10 +162,15 @@ class MaskEstimatorConfig:
     min_area_fraction: float = 0.002
     """Moving regions without a seed are kept only above this share of the frame, and then where they persist (below)
     or have a median residual of 3x the threshold."""
-    track_seeds: bool = False
-    """Also keep the regions that hold a track flagged as moving. Off by default: flagged tracks at the occlusion
-    edges of a near static object (a pillar before a far background) seed false regions there, and the persistent
-    regions below find the moving objects without them (bench/RESULTS.md, issue 10)."""
+    track_seeds: bool = True
+    """Also keep the regions above the threshold that hold a track flagged as moving (on the frame or at most
+    flow_gap_frames away): a slow or small object that neither persists nor stands out strongly is kept where the
+    tracks say it moves (varied seeds 41-46: mean IoU 0.798 -> 0.835, 29 -> 31 of 36 at 0.7; s42 box_room 0.000 ->
+    0.928, s44 box_room 0.463 -> 0.728). Not under a rotation-dominant calibration, whose flagged tracks include near
+    static structure by its parallax (DAVIS bmx-trees: false regions in the foliage, IoU 0.334 -> 0.275, and the
+    calibration turned from a rotation to a translation). It was off while the masks had no hold and no
+    quiet-pixel snapping, when flagged tracks at a near pillar's occlusion edges seeded false regions there
+    (bench/RESULTS.md, issue 10)."""
     persistence_min_median: float = 1.2
     """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
     many thresholds..."""

@@ -6,7 +6,7 @@ calibrated cameras (:mod:`sc4dgs_ns.masks.dense`)."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,8 +60,6 @@ def calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
     """Calibrate ``tracks`` (``H`` of them) without the tracks ``drop`` [H] bool (default solver, trying
     :attr:`MaskEstimatorConfig.intermediate_extra_starts` extra translating starts). Returns (the result, the ids
     of the tracks it used [H'], the reprojection score of every track [H])."""
-    from dataclasses import replace
-
     from sc4dgs_ns.calib.pipeline import solve_tracks
 
     static_tracks, kept = drop_tracks(tracks, drop)
@@ -211,10 +209,11 @@ def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: Solve
     """Pixel masks [N, H, W] bool of the frames ``rgb`` [N, H, W, 3] from the calibration ``result`` of the static
     tracks ``kept`` and the flagged ``moving`` [H] tracks (:func:`flag_moving_tracks`, whose flagging threshold is
     ``threshold_px``), the dense stats and the masks for the calibration [N, H, W] bool (:func:`sc4dgs_ns.masks.
-    dense.densify_masks`)."""
+    dense.densify_masks`; no track seeds under a rotation-dominant calibration)."""
     K = intrinsics_matrix(result.focal_px, result.focal_px, result.cx, result.cy)
     if result.motion == "rotation":
         rho_max, range_flagged = rotation_max_inverse_depths(tracks, moving, result, settings), 0
+        settings = replace(settings, track_seeds=False)  # the parallax of near static structure flags its tracks
     else:
         range_points, range_flagged = static_range_points(tracks, moving, result, kept, threshold_px, settings)
         rho_max = max_inverse_depths(result.w2c, range_points, settings.max_inverse_depth_factor)
@@ -229,8 +228,6 @@ def dense_masks(rgb: np.ndarray, tracks: dict, moving: np.ndarray, result: Solve
 def estimate_masks(frames: Frames, config: CalibrationConfig, progress: bool = False) -> EstimatedMasks:
     """Motion masks of ``frames`` (its own masks are ignored) with the settings ``config.masks_estimator``; SPE and
     the intermediate calibrations use ``config.spe`` and ``config.solver``."""
-    from dataclasses import replace
-
     from sc4dgs_ns.calib.pipeline import tracks_dict
     from sc4dgs_ns.spe.extract import extract_structural_points
 

@@ -608,6 +608,27 @@ def test_densify_masks_gives_the_same_masks_with_little_flow_memory():
     assert little_stats["flows_computed"] > stats["flows_computed"]
 
 
+def test_a_flagged_track_keeps_a_region_too_small_to_be_kept_otherwise():
+    """The square of :func:`_moving_square` under an area limit larger than itself: neither persistence nor a
+    strong median keeps it, and it is lost; with a track flagged as moving on it (one sighting a frame, at its
+    centre) track_seeds keeps it on every frame, and without the setting the same track does not."""
+    from dataclasses import replace
+
+    from sc4dgs_ns.masks.dense import densify_masks
+
+    rgb, truth = _moving_square()
+    n = len(rgb)
+    centres = [np.argwhere(t).mean(0)[::-1][None] + 0.5 for t in truth]  # [1, 2] x, y (pixel convention)
+    config = replace(MaskEstimatorConfig(), min_area_fraction=0.3)  # 1440 px, the square is 256
+    args = (rgb, np.repeat(np.eye(4)[None], n, 0), K, np.zeros(n))
+    seeded, _, _ = densify_masks(*args, centres, replace(config, track_seeds=True))
+    unseeded, _, _ = densify_masks(*args, centres, replace(config, track_seeds=False))
+    untracked, _, _ = densify_masks(*args, [np.zeros((0, 2))] * n, replace(config, track_seeds=True))
+    assert not unseeded.any() and not untracked.any()
+    iou = [(m & t).sum() / (m | t).sum() for m, t in zip(seeded, truth)]
+    assert min(iou) > 0.5 and np.mean(iou) > 0.8, iou  # measured 0.59 / 0.84
+
+
 def test_quiet_pixels_fit_a_static_point_in_every_comparison_that_sees_them():
     """A pixel is quiet where every comparison that judges it finds it under the fraction: one comparison above
     it, or no static point there (inf), and it is not; one whose flow is unreliable there (0) does not count; an

@@ -194,9 +194,10 @@ def test_a_rotation_calibrations_static_range_follows_its_tracks_parallax():
         assert rho_max.shape == (n,) and np.allclose(rho_max, expected, rtol=0.15, atol=1e-9), rho_max[0]
 
 
-def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkeypatch):
-    """dense_masks hands the dense stage the parallax range (rotation_max_inverse_depths) when the calibration is
-    rotation-dominant, and the calibrated points' range otherwise."""
+def test_dense_masks_take_the_parallax_range_and_no_track_seeds_under_a_rotation_calibration(monkeypatch):
+    """dense_masks hands the dense stage the parallax range (rotation_max_inverse_depths) and no track seeds (the
+    parallax of near static structure flags its tracks) when the calibration is rotation-dominant, and the
+    calibrated points' range and the configured seeds otherwise."""
     from types import SimpleNamespace
 
     import sc4dgs_ns.masks.estimate as estimate_module
@@ -212,7 +213,7 @@ def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkey
     seen = {}
 
     def fake_densify(rgb, w2c, K, max_inverse_depth, moving_xy, config, progress=None, misfit=None):
-        seen["rho"] = max_inverse_depth
+        seen["rho"], seen["track_seeds"] = max_inverse_depth, config.track_seeds
         return np.zeros(rgb.shape[:3], bool), {}, np.zeros(rgb.shape[:3], bool)
 
     monkeypatch.setattr(estimate_module, "densify_masks", fake_densify)
@@ -226,6 +227,7 @@ def test_dense_masks_take_the_parallax_range_under_a_rotation_calibration(monkey
         expected = (rotation_max_inverse_depths(tracks, moving, result, settings) if motion == "rotation"
                     else estimate_module.max_inverse_depths(w2c, model_points, settings.max_inverse_depth_factor))
         assert np.allclose(seen["rho"], expected)
+        assert seen["track_seeds"] == (motion == "translating")
     assert seen["rho"].max() > 5 * rotation_max_inverse_depths(tracks, moving, result, settings).max()
 
 
