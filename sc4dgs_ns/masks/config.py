@@ -166,9 +166,10 @@ class MaskEstimatorConfig:
     """Also keep the regions above the threshold that hold a track flagged as moving (on the frame or at most
     flow_gap_frames away): a slow or small object that neither persists nor stands out strongly is kept where the
     tracks say it moves (varied seeds 41-46: mean IoU 0.798 -> 0.835, 29 -> 31 of 36 at 0.7; s42 box_room 0.000 ->
-    0.928, s44 box_room 0.463 -> 0.728). Not under a rotation-dominant calibration, whose flagged tracks include near
-    static structure by its parallax (DAVIS bmx-trees: false regions in the foliage, IoU 0.334 -> 0.275, and the
-    calibration turned from a rotation to a translation). It was off while the masks had no hold and no
+    0.928, s44 box_room 0.463 -> 0.728; DAVIS bmx-trees as an mp4 0.229 -> 0.206). Ignored (off) under a
+    rotation-dominant calibration of the mask stage, whose flagged tracks include near static structure by its
+    parallax (DAVIS bmx-trees: false regions in the foliage, IoU 0.334 -> 0.275, and the calibration turned from a
+    rotation to a translation). It was off while the masks had no hold and no
     quiet-pixel snapping, when flagged tracks at a near pillar's occlusion edges seeded false regions there
     (bench/RESULTS.md, issue 10)."""
     persistence_min_median: float = 1.2

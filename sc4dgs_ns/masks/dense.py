@@ -18,7 +18,7 @@ matches both frames' appearance about as well as the flows do (:func:`joint_stat
 dragged at an occlusion edge). A region where, in many pixels, a static depth explains
 the appearance clearly better than the flow does (:func:`static_photometric_error`) is a flow error and is dropped
 (:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
-(:func:`persistent_regions`), are strong, or hold a seed (optionally flagged tracks), carried along by the flow from
+(:func:`persistent_regions`), are strong, or hold a seed (flagged tracks, unless the calibration is a rotation), carried along by the flow from
 frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`; for the masks written, not
 more than a few pixels into what fits a static point in every comparison, :func:`quiet_pixels`) and held through
 the frames where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as
@@ -860,10 +860,10 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
     Residuals = tuple[np.ndarray, np.ndarray, list[list[float]], np.ndarray]
 
     def masks_from(refit_excluded: np.ndarray | None, previous: Residuals | None = None
-                   ) -> tuple[Residuals, int, Callable[..., np.ndarray]]:
+                   ) -> tuple[Residuals, int, Callable[[float, bool], np.ndarray]]:
         """The residuals (scaled [N, H, W] float32, known [N, H, W] bool, per frame its thresholds, quiet
         [N, H, W] bool: :func:`quiet_pixels`), how many frames took theirs from ``previous`` and the masks' final
-        step (snapping, holding; at any band, computed once per setting), the translation refits leaving out
+        step (snapping, holding; at any band, computed once per setting), with the translation refits leaving out
         ``refit_excluded`` [N, H, W] bool (None: nothing). A frame with nothing to leave out takes its residuals
         from ``previous`` (an earlier pass's residuals): its refits, and so everything up to its residual, would be
         the same."""
@@ -936,7 +936,7 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         voted = masks
 
         @functools.cache
-        def finish(band_fraction: float, keep_quiet_out: bool) -> np.ndarray:
+        def finish(band_fraction: float, keep_quiet_out: bool, /) -> np.ndarray:
             """The voted masks snapped to the colour edges within ``band_fraction`` of the diagonal (with
             ``keep_quiet_out`` not more than :data:`SNAP_STATIC_MARGIN_PX` into the quiet pixels), held, grown."""
             out = voted

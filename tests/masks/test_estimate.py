@@ -228,6 +228,8 @@ def test_dense_masks_take_the_parallax_range_and_no_track_seeds_under_a_rotation
                     else estimate_module.max_inverse_depths(w2c, model_points, settings.max_inverse_depth_factor))
         assert np.allclose(seen["rho"], expected)
         assert seen["track_seeds"] == (motion == "translating")
+    dense_masks(rgb, tracks, moving, result, kept, replace(settings, track_seeds=False), 0.5)
+    assert not seen["track_seeds"]  # a translating calibration passes the setting on as configured
     assert seen["rho"].max() > 5 * rotation_max_inverse_depths(tracks, moving, result, settings).max()
 
 
