@@ -169,9 +169,8 @@ class MaskEstimatorConfig:
     0.928, s44 box_room 0.463 -> 0.728; DAVIS bmx-trees as an mp4 0.229 -> 0.206). Ignored (off) under a
     rotation-dominant calibration of the mask stage, whose flagged tracks include near static structure by its
     parallax (DAVIS bmx-trees: false regions in the foliage, IoU 0.334 -> 0.275, and the calibration turned from a
-    rotation to a translation). It was off while the masks had no hold and no
-    quiet-pixel snapping, when flagged tracks at a near pillar's occlusion edges seeded false regions there
-    (bench/RESULTS.md, issue 10)."""
+    rotation to a translation). It was off while the masks had no hold and no quiet-pixel snapping, when flagged
+    tracks at a near pillar's occlusion edges seeded false regions there (bench/RESULTS.md, issue 10)."""
     persistence_min_median: float = 1.2
     """Regions are kept where they persist: regions of at least min_area_fraction with a median residual of this
     many thresholds..."""

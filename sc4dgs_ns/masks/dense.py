@@ -18,13 +18,13 @@ matches both frames' appearance about as well as the flows do (:func:`joint_stat
 dragged at an occlusion edge). A region where, in many pixels, a static depth explains
 the appearance clearly better than the flow does (:func:`static_photometric_error`) is a flow error and is dropped
 (:func:`drop_static_explained`). Regions above the threshold are kept where they persist from frame to frame
-(:func:`persistent_regions`), are strong, or hold a seed (flagged tracks, unless the calibration is a rotation), carried along by the flow from
-frame to frame, voted over time, snapped to the colour edges (:func:`refine_boundary`; for the masks written, not
-more than a few pixels into what fits a static point in every comparison, :func:`quiet_pixels`) and held through
-the frames where they vanish, each moved as one piece (:func:`carry_regions`), for longer where tracks flagged as
-moving still mark them or their residual stays above a weak level (:func:`hold_masks`) (:func:`densify_masks`).
-The snapping and holding run a second time within a narrower band, and with GrabCut free to go into the quiet
-pixels, for the masks the calibration uses.
+(:func:`persistent_regions`), are strong, or hold a seed (flagged tracks, unless the calibration is a rotation),
+carried along by the flow from frame to frame, voted over time, snapped to the colour edges
+(:func:`refine_boundary`; for the masks written, not more than a few pixels into what fits a static point in every
+comparison, :func:`quiet_pixels`) and held through the frames where they vanish, each moved as one piece
+(:func:`carry_regions`), for longer where tracks flagged as moving still mark them or their residual stays above a
+weak level (:func:`hold_masks`) (:func:`densify_masks`). The snapping and holding run a second time within a
+narrower band, and with GrabCut free to go into the quiet pixels, for the masks the calibration uses.
 """
 
 from __future__ import annotations
