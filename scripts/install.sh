@@ -9,6 +9,13 @@ HASH=$(cat pyproject.toml scripts/install.sh | sha256sum | cut -c1-16)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
   exit 0
 fi
+# torch's CUDA build alone is about 5.5 GB: stop with one clear line rather than pip's OSError half-way through.
+NEED_KB=$((10 * 1024 * 1024))
+FREE_KB=$(df -Pk . | awk 'NR == 2 {print $4}')
+if [ ! -d .venv ] && [ "$FREE_KB" -lt "$NEED_KB" ]; then
+  echo "scripts/install.sh: only $((FREE_KB / 1024 / 1024)) GB free on $(pwd); the install needs about 10 GB: free some disk and rerun." >&2
+  exit 1
+fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 PIP=(.venv/bin/python -m pip install --progress-bar off -q)
 # 1. torch first, from the pinned release (CPU machines have these wheels on disk).
