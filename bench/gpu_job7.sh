@@ -5,18 +5,34 @@
 # command; then ns-eval, the estimated masks' IoU against DAVIS's given masks, and the CUDA tests within
 # TESTS_LIMIT_S but the DAVIS end-to-end one (this run covers its path, with estimated masks instead of the given
 # ones). Logs under $OUT as it goes. MASKS=given puts DAVIS's given masks beside the video instead (the baseline of
-# the same training with the masks known; no mask estimation, no IoU).
+# the same training with the masks known; no mask estimation, no IoU). Where the CPU-bound mask stage would not fit
+# one call's 600 s beside the training, split it over two back-to-back calls on the warm machine: STAGE=calibrate
+# (sc4dgs-calibrate on the same video, within CALIB_LIMIT_S) and then STAGE=train (the rest; ns-train finds the
+# calibration cached beside the video and reuses it). STAGE=all (default) does both in one call.
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 python3 -c "import cv2, torch, gsplat; print('cv2', cv2.__version__, 'torch', torch.__version__, 'gsplat', gsplat.__version__)" | tee -a "$LOG"
 W=/tmp/job7
-rm -rf $W; mkdir -p $W/clip
-cp .gpu/clip/clip.mp4 $W/clip/
 case "${MASKS:-auto}" in auto|given) ;; *) echo "MASKS must be auto or given, not $MASKS" | tee -a "$LOG"; exit 2;; esac
-[ "${MASKS:-auto}" = given ] && cp -r .gpu/data/davis-bmx-trees/masks $W/clip/masks
-echo "masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
+case "${STAGE:=all}" in all|calibrate|train) ;; *) echo "STAGE must be all, calibrate or train" | tee -a "$LOG"; exit 2;; esac
+if [ "$STAGE" != train ]; then
+  rm -rf $W; mkdir -p $W/clip
+  cp .gpu/clip/clip.mp4 $W/clip/
+  [ "${MASKS:-auto}" = given ] && cp -r .gpu/data/davis-bmx-trees/masks $W/clip/masks
+elif [ ! -f $W/clip/sc4dgs/calibration.json ]; then
+  echo "STAGE=train: no calibration in $W (run STAGE=calibrate first, on the same warm machine)" | tee -a "$LOG"; exit 2
+fi
+echo "stage $STAGE, masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
+if [ "$STAGE" = calibrate ]; then
+  t0=$(date +%s)
+  timeout ${CALIB_LIMIT_S:-570} sc4dgs-calibrate --data $W/clip/clip.mp4 > "$OUT/calibrate.log" 2>&1
+  echo "sc4dgs-calibrate rc $? after $(( $(date +%s) - t0 )) s" | tee -a "$LOG"
+  tail -6 "$OUT/calibrate.log" >> "$LOG"
+  mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $OUT/clip/ 2>/dev/null
+  exit 0
+fi
 t0=$(date +%s)
 timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
   --timestamp run --vis tensorboard --max-num-iterations ${ITERS:-3000} --steps-per-eval-all-images 1000000 \
