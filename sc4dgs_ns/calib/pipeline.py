@@ -378,6 +378,8 @@ def calibrate_scene(data: Path, output_dir: Optional[Path] = None, config: Optio
             per_frame = frames.masks.reshape(len(frames), -1).mean(1)
             masks_summary.update(moving_fraction_mean=float(per_frame.mean()),
                                  frames_with_motion=int((per_frame > 0).sum()))
+            if calibration_frames.masks is not frames.masks:  # the narrower snapping SPE and the solver used
+                masks_summary["calibration_moving_fraction_mean"] = float(calibration_frames.masks.mean())
         else:
             remove_masks(output_dir)
         calibrated = write_outputs(output_dir, result, obs, frames.width, frames.height, image_paths,

@@ -45,6 +45,9 @@ def test_auto_without_masks_estimates_them_and_keeps_the_cameras(crossing, tmp_p
     summary = json.loads((out / "calibration.json").read_text())
     assert summary["masks"]["source"] == "estimated" and summary["masks"]["dir"] == "masks"
     assert summary["masks"]["moving_tracks"] > 0 and summary["masks"]["frames_with_motion"] > 20
+    written_share, used_share = summary["masks"]["moving_fraction_mean"], summary["masks"][
+        "calibration_moving_fraction_mean"]  # the written masks and the narrower ones SPE and the solver used
+    assert 0.5 * written_share < used_share < 2.0 * written_share
     names = [f"{i:05d}" for i in range(24)]
     assert sorted(p.stem for p in (out / "masks").iterdir()) == names
     assert all(f"masks/{n}.png" in summary["outputs"] for n in names) and "masks.png" in summary["outputs"]
