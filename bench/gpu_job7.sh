@@ -16,22 +16,28 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 python3 -c "import cv2, torch, gsplat; print('cv2', cv2.__version__, 'torch', torch.__version__, 'gsplat', gsplat.__version__)" | tee -a "$LOG"
 W=/tmp/job7
 case "${MASKS:-auto}" in auto|given) ;; *) echo "MASKS must be auto or given, not $MASKS" | tee -a "$LOG"; exit 2;; esac
-case "${STAGE:=all}" in all|calibrate|train) ;; *) echo "STAGE must be all, calibrate or train" | tee -a "$LOG"; exit 2;; esac
+case "${STAGE:=all}" in
+  all|calibrate|train) ;;
+  *) echo "STAGE must be all, calibrate or train" | tee -a "$LOG"; exit 2;;
+esac
 if [ "$STAGE" != train ]; then
   rm -rf $W; mkdir -p $W/clip
   cp .gpu/clip/clip.mp4 $W/clip/
   [ "${MASKS:-auto}" = given ] && cp -r .gpu/data/davis-bmx-trees/masks $W/clip/masks
 elif [ ! -f $W/clip/sc4dgs/calibration.json ]; then
   echo "STAGE=train: no calibration in $W (run STAGE=calibrate first, on the same warm machine)" | tee -a "$LOG"; exit 2
+else
+  rm -rf $W/runs $W/eval.json $W/eval.log  # an earlier training's checkpoint must not stand in for this one's
 fi
 echo "stage $STAGE, masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
 if [ "$STAGE" = calibrate ]; then
   t0=$(date +%s)
   timeout ${CALIB_LIMIT_S:-570} sc4dgs-calibrate --data $W/clip/clip.mp4 > "$OUT/calibrate.log" 2>&1
-  echo "sc4dgs-calibrate rc $? after $(( $(date +%s) - t0 )) s" | tee -a "$LOG"
+  rc=$?
+  echo "sc4dgs-calibrate rc $rc after $(( $(date +%s) - t0 )) s" | tee -a "$LOG"
   tail -6 "$OUT/calibrate.log" >> "$LOG"
   mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $OUT/clip/ 2>/dev/null
-  exit 0
+  exit $rc
 fi
 t0=$(date +%s)
 timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \

@@ -12,8 +12,9 @@ fi
 # torch's CUDA build alone is about 5.5 GB: stop with one clear line rather than pip's OSError half-way through.
 NEED_KB=$((10 * 1024 * 1024))
 FREE_KB=$(df -Pk . | awk 'NR == 2 {print $4}')
-if [ ! -d .venv ] && [ "$FREE_KB" -lt "$NEED_KB" ]; then
-  echo "scripts/install.sh: only $((FREE_KB / 1024 / 1024)) GB free on $(pwd); the install needs about 10 GB: free some disk and rerun." >&2
+if [ ! -f "$STAMP" ] && [ "$FREE_KB" -lt "$NEED_KB" ]; then  # no finished install here yet
+  echo "scripts/install.sh: only $((FREE_KB / 1024 / 1024)) GB free on $(pwd); the install needs about 10 GB:" \
+    "free some disk and rerun." >&2
   exit 1
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv

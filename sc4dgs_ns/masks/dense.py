@@ -7,8 +7,8 @@ flow ``x -> y`` is the distance from ``y`` to that segment (:func:`background_re
 depth, also under a pure rotation (the segment is a point). Each frame is compared with the frames 1, 2, 4, ...
 gaps before and after it (the smaller residual of the two directions; the largest over the gaps, a long gap
 believed only as far as the shorter one supports it: :func:`combine_gaps`), with each pair's translation direction
-refitted to its flow (:func:`refit_translation_direction`, its sign by where the flow goes, :func:`translation_sign`;
-after a first pass, again without the pixels it marked moving) and, where the two frames' brightness differs (a
+refitted to its flow (:func:`refit_translation_direction`; after a first pass, again without the pixels it marked
+moving) and, where the two frames' brightness differs (a
 lighting or exposure change, :func:`brightness_gain`), the flow computed again, and the appearance checks below
 made, with the other frame scaled to match. At the shortest gap, where both directions' flows are
 reliable, the residual is also at least a weight x how far the two flows are from one static depth (the distance
@@ -247,11 +247,10 @@ def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: n
     translation length of ``w2c_i``, ``w2c_j`` ``[4, 4]``, the translation direction refitted to the flow
     ``[H, W, 2]`` (i -> j, used where ``reliable`` ``[H, W]``, every ``stride`` pixels) by the pixels' distances to
     their epipolar lines under a Cauchy loss of scale ``scale_px`` (moving pixels drop out, far pixels fit any
-    direction), started from the calibrated direction and kept only where it lowers that loss, then turned round
-    where the flow says it points the other way (:func:`translation_sign`: the epipolar lines do not tell). A far
-    background leaves the translation direction of a sparse calibration weakly determined (10-20 degrees off on the
-    distant layout, bench/RESULTS.md issue 10) while the dense flow of its few near surfaces fixes it. The rotation
-    is kept (refitting it too cost IoU on the furnished room). Unchanged where the translation is zero (rotation)."""
+    direction), started from the calibrated direction and kept only where it lowers that loss. A far background leaves
+    the translation direction of a sparse calibration weakly determined (10-20 degrees off on the distant layout,
+    bench/RESULTS.md issue 10) while the dense flow of its few near surfaces fixes it. The rotation is kept (refitting
+    it too cost IoU on the furnished room). Unchanged where the translation is zero (rotation)."""
     from scipy.optimize import least_squares
 
     rel = w2c_j @ np.linalg.inv(w2c_i)
@@ -282,33 +281,11 @@ def refit_translation_direction(flow: np.ndarray, reliable: np.ndarray, w2c_i: n
         return float(np.log1p((residuals(params) / scale_px) ** 2).sum())
 
     fit = least_squares(residuals, np.zeros(2), loss="cauchy", f_scale=scale_px, max_nfev=50)
-    params = fit.x if loss(fit.x) < loss(np.zeros(2)) else np.zeros(2)
-    fitted = direction(params)
-    if translation_sign(fitted, rays_i, target, K, scale_px) < 0:
-        fitted = -fitted
-    if not params.any() and fitted @ calibrated > 0:
+    if loss(fit.x) >= loss(np.zeros(2)):
         return rel
     out = rel.copy()
-    out[:3, 3] = length * fitted
+    out[:3, 3] = length * direction(fit.x)
     return out
-
-
-def translation_sign(direction: np.ndarray, rays: np.ndarray, target: np.ndarray, K: np.ndarray, scale_px: float,
-                     margin: float = 2.0) -> int:
-    """-1 where the flow says the translation ``direction`` ``[3]`` (camera i -> j, OpenCV) points the other way,
-    else 1. The epipolar lines do not tell the two apart, but a static point's image moves from where the rotation
-    alone takes it (``rays`` ``[M, 3]``: ``R x_i``) towards the epipole's far side, away from ``-direction``'s; so
-    each flow target ``target`` ``[M, 2]`` (pixels) that is more than ``scale_px`` from there along the line votes,
-    and the other way wins only by ``margin`` x the votes. A hand-held rotation-dominant calibration holds its
-    translations near 0, and their directions are weak: some pairs come out reversed (s43 distant, 153 degrees
-    off at the 90th percentile), and then every near static surface lies off its segment."""
-    image = rays @ K.T  # [M, 3] homogeneous images of R x_i
-    p0 = image[:, :2] / np.where(np.abs(image[:, 2:]) < 1e-12, 1e-12, image[:, 2:])  # [M, 2]
-    along = (K @ direction)[:2][None] - direction[2] * p0  # [M, 2] where a nearer point's image moves
-    parallax = np.einsum("mi,mi->m", target - p0, along) / np.maximum(np.linalg.norm(along, axis=1), 1e-12)
-    ahead = (image[:, 2] > 0)  # in front of camera j
-    forward, backward = int((parallax[ahead] > scale_px).sum()), int((parallax[ahead] < -scale_px).sum())
-    return -1 if backward > margin * max(forward, 1) else 1
 
 
 REMAP_ROWS = 30000

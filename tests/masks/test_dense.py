@@ -463,27 +463,6 @@ def test_refit_translation_direction_recovers_it():
                           rotation_only)
 
 
-@pytest.mark.parametrize("tilt_rad", [0.0, 0.2])
-def test_refit_translation_direction_turns_a_reversed_translation_round(tilt_rad):
-    """The epipolar lines are the same for a translation and its reverse; a calibration whose translation points
-    the other way (as a rotation-dominant calibration's weak translations can) puts every near static pixel off
-    its segment. The refit takes the sign the flow shows, with or without a tilt to refit as well; a right
-    calibration comes back as it was."""
-    depth = np.full((H, W), 1e4)
-    depth[40:] = 2.5 + 0.02 * np.arange(W)[None]
-    translation = np.array([0.3, 0.02, 0.05])
-    w2c_j = make_w2c(_rotation_y(0.03), translation)
-    flow = _exact_flow(depth, w2c_j)
-    tilt = np.array([[np.cos(tilt_rad), 0, np.sin(tilt_rad)], [0, 1, 0], [-np.sin(tilt_rad), 0, np.cos(tilt_rad)]])
-    reversed_pose = make_w2c(_rotation_y(0.03), -(tilt @ translation))
-    refit = refit_translation_direction(flow, np.ones((H, W), bool), np.eye(4), reversed_pose, K)
-    assert _angle_deg(refit[:3, 3], translation) < 1.0
-    assert background_residual_px(flow, np.eye(4), refit, K, 1.0)[40:].max() < 0.05
-    assert background_residual_px(flow, np.eye(4), reversed_pose, K, 1.0)[40:].max() > 1.0
-    right = make_w2c(_rotation_y(0.03), translation)
-    assert np.array_equal(refit_translation_direction(flow, np.ones((H, W), bool), np.eye(4), right, K), right)
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     """A camera translating sideways before a far wall, a near static slab and a larger square moving down on its
