@@ -126,11 +126,11 @@ def test_a_near_structure_whose_tracks_are_all_flagged_is_not_marked_moving():
     slab, mover = video["slab_masks"], video["mover_masks"]
     old, _, _ = dense_masks(video["rgb"], tracks, moving, result, kept,
                          MaskEstimatorConfig(range_track_error_factor=0.0), 0.5)
-    assert (old & slab).sum() > 0.9 * slab.sum()  # measured 0.958 with the tracks of seeds 0-3 (21fcbc3)
+    assert (old & slab).sum() > 0.9 * slab.sum()  # measured 0.958 with the tracks of seeds 0-3 (beb4a22)
     new, stats, _ = dense_masks(video["rgb"], tracks, moving, result, kept, MaskEstimatorConfig(), 0.5)
     assert stats["range_flagged_tracks"] == 6
     assert (new & slab).sum() < 0.02 * slab.sum()  # measured 0
-    assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.867 (seeds 0-3, 21fcbc3)
+    assert (new & mover).sum() / (new | mover).sum() >= 0.5  # measured 0.867 (seeds 0-3, beb4a22)
 
 
 def _planes_with_static_slab(num_far: int = 120, num_slab: int = 20):
@@ -150,7 +150,7 @@ def test_a_frame_whose_pose_misses_its_near_points_is_misfit_and_its_mask_comes_
     """Frame 4's camera moved 0.3 (the slab 3 away shifts 8 px, the wall 40 away 0.6 px): 20 of its 140 static
     sightings miss by more than 1.5 px (0 on the other frames and with the true cameras). The dense stage then
     neither judges frame 4 nor compares with it, and still finds the mover there from the neighbouring frames'
-    masks, also without holding (IoU 0.879 both, measured at 21fcbc3)."""
+    masks, also without holding (IoU 0.879 both, measured at beb4a22)."""
     video, tracks, moving, result, kept = _planes_with_static_slab()
     assert np.array_equal(misfit_shares(tracks, kept, result, 1.5), np.zeros(len(result.w2c)))
     w2c = result.w2c.copy()
