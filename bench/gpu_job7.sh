@@ -8,7 +8,8 @@
 # the same training with the masks known; no mask estimation, no IoU). Where the CPU-bound mask stage would not fit
 # one call's 600 s beside the training, split it over two back-to-back calls on the warm machine: STAGE=calibrate
 # (sc4dgs-calibrate on the same video, within CALIB_LIMIT_S) and then STAGE=train (the rest; ns-train finds the
-# calibration cached beside the video and reuses it). STAGE=all (default) does both in one call.
+# calibration cached beside the video and reuses it). STAGE=all (default) does both in one call. CKPT_EVERY=K keeps
+# a checkpoint every K steps and runs ns-eval on each (held-out metrics against training length, one run).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
@@ -42,12 +43,21 @@ fi
 t0=$(date +%s)
 timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-dir $W/runs --experiment-name clip \
   --timestamp run --vis tensorboard --max-num-iterations ${ITERS:-3000} --steps-per-eval-all-images 1000000 \
-  --viewer.quit-on-train-completion True > "$OUT/train.log" 2>&1
+  --viewer.quit-on-train-completion True ${CKPT_EVERY:+--steps-per-save $CKPT_EVERY --save-only-latest-checkpoint False} \
+  > "$OUT/train.log" 2>&1
 echo "ns-train rc $? after $(( $(date +%s) - t0 )) s; $(ls $W/runs/clip/sc4dgs/run/nerfstudio_models 2>&1)" | tee -a "$LOG"
 grep -iE "mask|calibrat|focal|frames" "$OUT/train.log" | grep -v Warning | head -20 >> "$LOG"
 cfg=$W/runs/clip/sc4dgs/run/config.yml
 timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2>&1
 echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
+if [ -n "${CKPT_EVERY:-}" ]; then  # the earlier checkpoints: a config copy naming the step (ns-eval loads load_step)
+  for ck in $W/runs/clip/sc4dgs/run/nerfstudio_models/step-*.ckpt; do
+    n=$(basename $ck .ckpt); n=$((10#${n#step-}))
+    sed "s/^load_step: null/load_step: $n/" $cfg > ${cfg%.yml}_$n.yml
+    timeout 90 ns-eval --load-config ${cfg%.yml}_$n.yml --output-path $W/eval_$n.json > $W/eval_$n.log 2>&1
+    echo "ns-eval step $n rc $?: $(python3 -c "import json; d=json.load(open('$W/eval_$n.json')); print({k: round(v, 3) for k, v in d['results'].items() if 'std' not in k and 'rays' not in k})" 2>&1)" | tee -a "$LOG"
+  done
+fi
 python3 - <<'PY' 2>&1 | tee -a "$LOG"
 import glob, json, cv2, numpy as np
 est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
@@ -59,7 +69,7 @@ if est:  # none in MASKS=given
 c = json.load(open(glob.glob("/tmp/job7/clip/sc4dgs/calibration.json")[0]))
 print("calibration:", {k: c[k] for k in c if k in ("motion", "focal_px", "mean_reprojection_error_px", "num_frames", "timings_s")})
 PY
-mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $W/eval.json $OUT/clip/ 2>/dev/null
+mkdir -p $OUT/clip && cp $W/clip/sc4dgs/masks.png $W/clip/sc4dgs/calibration.json $W/eval*.json $OUT/clip/ 2>/dev/null
 timeout ${TESTS_LIMIT_S:-80} bash bench/gpu_tests.sh -k "not real_clip" > "$OUT/cuda_tests.log" 2>&1
 echo "cuda tests rc $?" | tee -a "$LOG"
 tail -12 "$OUT/cuda_tests.log" >> "$LOG"
