@@ -9,7 +9,8 @@
 # one call's 600 s beside the training, split it over two back-to-back calls on the warm machine: STAGE=calibrate
 # (sc4dgs-calibrate on the same video, within CALIB_LIMIT_S) and then STAGE=train (the rest; ns-train finds the
 # calibration cached beside the video and reuses it). STAGE=all (default) does both in one call. CKPT_EVERY=K keeps
-# a checkpoint every K steps and runs ns-eval on each (held-out metrics against training length, one run).
+# a checkpoint every K steps and runs ns-eval on each instead of the last only (held-out metrics against training
+# length, in one run).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
@@ -48,9 +49,10 @@ timeout ${TRAIN_LIMIT_S:-400} ns-train sc4dgs --data $W/clip/clip.mp4 --output-d
 echo "ns-train rc $? after $(( $(date +%s) - t0 )) s; $(ls $W/runs/clip/sc4dgs/run/nerfstudio_models 2>&1)" | tee -a "$LOG"
 grep -iE "mask|calibrat|focal|frames" "$OUT/train.log" | grep -v Warning | head -20 >> "$LOG"
 cfg=$W/runs/clip/sc4dgs/run/config.yml
-timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2>&1
-echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
-if [ -n "${CKPT_EVERY:-}" ]; then  # the earlier checkpoints: a config copy naming the step (ns-eval loads load_step)
+if [ -z "${CKPT_EVERY:-}" ]; then
+  timeout 90 ns-eval --load-config $cfg --output-path $W/eval.json > $W/eval.log 2>&1
+  echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
+else  # every checkpoint: a config copy naming the step (ns-eval loads load_step)
   for ck in $W/runs/clip/sc4dgs/run/nerfstudio_models/step-*.ckpt; do
     n=$(basename $ck .ckpt); n=$((10#${n#step-}))
     sed "s/^load_step: null/load_step: $n/" $cfg > ${cfg%.yml}_$n.yml
