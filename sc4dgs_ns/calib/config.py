@@ -100,14 +100,18 @@ class SolverConfig:
     outlier_sigmas: float = 3.0
     """Model selection: an observation further than this many noise sigmas from a model's prediction costs the same
     whatever its error (robust term of the score)."""
-    min_parallax_sigmas: float = 100.0
+    min_parallax_sigmas: float = 80.0
     """A translating fit may be chosen only when the parallax it explains (90th percentile over its points) reaches
-    this many noise sigmas: below it, track drift under a pure rotation (measured 30-35 sigmas on rendered pans)
-    could be explaining it."""
-    parallax_warning_fraction: float = 0.75
+    this many noise sigmas: below it, track drift under a pure rotation could be explaining it. Measured with given
+    masks (bench/RESULTS.md): the translating fits of tripod pans reach 93 sigmas but score 0.8-17 % above the rotation
+    model, so the score turns them down; where a translating fit scored lower with 80-100 sigmas, the translation was
+    real: s43 orbit distant 160 px (88: ATE 16.1 % as a rotation, 2.1 % translating), DAVIS bmx-trees (97: translating
+    as with estimated masks) and two hand-held rotations (within the rotation targets either way). 60 also takes a
+    hand-held rotation whose rotation error grows sixfold."""
+    parallax_warning_fraction: float = 0.85
     """Warn when a translating fit that scored lower than the chosen model was kept out by the parallax floor with
-    a parallax of at least this fraction of it: a close call (s43 orbit distant 160 px 0.88, DAVIS bmx-trees 0.97;
-    hand-held rotations and pans 0.04-0.62). 1 turns the warning off."""
+    a parallax of at least this fraction of it: a close call (hand-held rotations, which do move a little: one of 18
+    rendered ones, at 0.94 of the floor; no tripod pan). 1 turns the warning off."""
     close_score_fraction: float = 0.02
     """Two models whose scores differ by less than this fraction of the best score are a near tie: the simpler one
     (static, then rotation, then translating) is kept and a warning says so; between two fits of one model, see

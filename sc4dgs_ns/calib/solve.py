@@ -457,10 +457,9 @@ def parallax_floor_warning(fits: list[ModelFit], best: ModelFit, var_px2: float,
     frames, and was kept out only by the parallax floor (``config.min_parallax_sigmas``), narrowly: its parallax
     reaches ``config.parallax_warning_fraction`` of the floor. The translation may be real but weak against the
     noise estimate (small images, distant backgrounds), and nothing else would tell the user; else "". ``var_px2``
-    is the noise variance the fits were scored with (pixels^2). Measured: s43 orbit distant 160 px (rotation chosen,
-    ATE 16 % against 2 % with the translating model forced) 0.88 of the floor, DAVIS bmx-trees with its given masks
-    0.97; hand-held rotations and tripod pans, where the rotation model is right, 0.04-0.62 (six rendered hand-held
-    rotations, five scenes of projected tracks)."""
+    is the noise variance the fits were scored with (pixels^2). Measured at the 80-sigma floor with given masks: one
+    of 18 rendered hand-held rotations warns (0.94 of the floor), no tripod pan; s43 orbit distant 160 px and DAVIS
+    bmx-trees, the close calls of the earlier 100-sigma floor (0.88 and 0.97 of it), clear this one."""
     if config.motion != "auto" or best.name == "translating":
         return ""
     floor = config.min_parallax_sigmas * np.sqrt(var_px2)

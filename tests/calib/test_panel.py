@@ -80,3 +80,18 @@ def test_panel_rendered_small_scene(tmp_path, preset, layout, texture, motion, w
         assert m.focal_relative_error < 0.02 and m.ate_relative < 0.01, result.message
     else:
         assert m.focal_relative_error < 0.02 and m.rotation_error_deg_median < 0.3, result.message
+
+
+def test_a_small_distant_orbit_is_found_translating(tmp_path):
+    """A 160x120 orbit before a distant background (varied seed 43 of the mask panel; given masks, 2 movers): its
+    best-scoring translating fit explains 88 noise sigmas of parallax. The earlier 100-sigma floor turned it down
+    and the rotation model was kept (ATE 16.1 %, focal 0.03 %); it is the right model (measured: ATE 2.05 %, focal
+    1.0 %, rotation error 0.31 deg)."""
+    config = SynthConfig(preset="orbit", layout="distant", texture="patches", width=160, height=120, num_frames=30,
+                         focal_px=99.8, noise_std=2.0, num_objects=2, supersample=2, seed=43)
+    scene = generate_scene(config, tmp_path / "scene", show_progress=False)
+    result = calibrate_scene(scene, tmp_path / "out", CalibrationConfig(masks="given"), progress=False)
+    gt = load_ground_truth(scene)
+    m = score(result.cameras.w2c, result.focal_px, gt.w2c, gt.focal_px, 160, 120)
+    assert result.motion == "translating", result.message
+    assert m.ate_relative < 0.04 and m.focal_relative_error < 0.02, (m, result.message)

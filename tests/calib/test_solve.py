@@ -115,34 +115,37 @@ def test_a_near_tie_goes_to_the_simpler_model():
 
 
 def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_reported():
-    """s43 orbit distant at 160 px (varied seed 43): the incremental translating fit scored 12821 against the
-    rotation's 12980 but explained 5.82 px of parallax, 88 % of the floor (6.62 px), so the rotation was chosen
-    with nothing said (ATE 16 % against 2 % when translating is forced). A hand-held rotation's translating fit also
-    scores lower, but with far less parallax than the floor: no warning."""
+    """A translating fit that scored lower than the rotation (12821 against 12980, as on s43 orbit distant 160 px)
+    but explained only 90 % of the parallax floor (4.77 px against 80 sigmas of 0.0662 px = 5.30 px) is turned down,
+    and the warning says so; one that scored higher, reached the floor, lost frames or was under 85 % of it is not
+    reported, nor is anything when the model was forced or the warning is off. A hand-held rotation's translating
+    fit also scores lower, but with far less parallax than the floor: no warning."""
     from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
 
     def fit(name, score, parallax=0.0, frames=30):
         return ModelFit(name, "", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1), 0.0, 1.0, 1.0, 1,
                         score=score, parallax_px=parallax, frames_explained=frames)
 
-    config, var = SolverConfig(), 0.0662 ** 2  # floor 100 sigmas = 6.62 px
+    config, var = SolverConfig(), 0.0662 ** 2
+    floor = config.min_parallax_sigmas * 0.0662
+    assert abs(floor - 5.296) < 1e-9  # the defaults this test was written for: 80 sigmas, warned from 85 %
 
     def warning(fits, best, cfg=config, variance=var):
         return parallax_floor_warning(fits, best, variance, cfg, num_frames=30)
 
-    rotation, weak = fit("rotation", 12_980.0), fit("translating", 12_821.0, parallax=5.82)
+    rotation, weak = fit("rotation", 12_980.0), fit("translating", 12_821.0, parallax=4.77)
     message = warning([rotation, weak, fit("translating", 13_767.0, 10.06)], rotation)
-    assert "12821 vs 12980" in message and "5.82 px, is 88 %" in message and "(6.62 px)" in message
+    assert "12821 vs 12980" in message and "4.77 px, is 90 %" in message and "(5.30 px)" in message
     assert "--config.solver.motion translating" in message
-    assert warning([rotation, fit("translating", 13_000.0, 5.82)], rotation) == ""  # scored higher
-    assert warning([rotation, fit("translating", 12_821.0, 7.0)], rotation) == ""  # eligible: over the floor
-    assert warning([rotation, fit("translating", 12_821.0, 5.82, frames=28)], rotation) == ""  # lost 2 frames
+    assert warning([rotation, fit("translating", 13_000.0, 4.77)], rotation) == ""  # scored higher
+    assert warning([rotation, fit("translating", 12_821.0, 5.82)], rotation) == ""  # eligible: over the floor
+    assert warning([rotation, fit("translating", 12_821.0, 4.77, frames=28)], rotation) == ""  # lost 2 frames
     assert warning([rotation, weak], rotation, SolverConfig(motion="rotation")) == ""  # forced
     assert warning([rotation, weak], rotation, SolverConfig(parallax_warning_fraction=1.0)) == ""  # off
     assert warning([weak, rotation], fit("translating", 12_500.0, 9.0)) == ""  # translating chosen
-    assert warning([rotation, fit("translating", 12_821.0, 0.76 * 6.62)], rotation) != ""  # just over 3/4 of the floor
-    assert warning([rotation, fit("translating", 12_821.0, 0.74 * 6.62)], rotation) == ""
-    hand_held = fit("rotation", 29_530.0)  # s43 rotate room 320 px: 1.35 px of parallax against a 2.18 px floor
+    assert warning([rotation, fit("translating", 12_821.0, 0.86 * floor)], rotation) != ""  # just over 85 %
+    assert warning([rotation, fit("translating", 12_821.0, 0.84 * floor)], rotation) == ""
+    hand_held = fit("rotation", 29_530.0)  # s43 rotate room 320 px: 1.35 px of parallax against a 1.74 px floor
     assert warning([hand_held, fit("translating", 24_271.0, 1.35)], hand_held, variance=0.0218 ** 2) == ""
 
 
