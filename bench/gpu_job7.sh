@@ -58,10 +58,10 @@ if [ -n "${CKPT_EVERY:-}" ]; then  # the earlier checkpoints: a config copy nami
     echo "ns-eval step $n rc $?: $(python3 -c "import json; d=json.load(open('$W/eval_$n.json')); print({k: round(v, 3) for k, v in d['results'].items() if 'std' not in k and 'rays' not in k})" 2>&1)" | tee -a "$LOG"
   done
 fi
-python3 - <<'PY' 2>&1 | tee -a "$LOG"
-import glob, json, cv2, numpy as np
+MASKS=${MASKS:-auto} python3 - <<'PY' 2>&1 | tee -a "$LOG"
+import glob, json, os, cv2, numpy as np
 est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
-if est:  # none in MASKS=given
+if os.environ["MASKS"] == "auto":  # with MASKS=given, sc4dgs/masks/ holds the given masks
     a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est])
     b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
     print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), "
