@@ -16,6 +16,7 @@ generated scene folders (images/, masks/, gt_transforms.json; e.g. bench_mask_pa
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import pickle
 import re
@@ -40,8 +41,10 @@ FLOOR_NOTE = re.compile(r"noise sigmas \(([\d.]+) px\)")
 
 
 def scene_tracks(scene: Path, cache_dir: Path) -> dict:
-    """SPE tracks of ``scene`` with its given masks (cached in ``cache_dir``)."""
-    cache = cache_dir / f"{scene.name}.pkl"
+    """SPE tracks of ``scene`` with its given masks (cached in ``cache_dir`` by the scene's folder and the SPE
+    settings)."""
+    key = hashlib.sha256(f"{scene.resolve()}|{CalibrationConfig().spe}".encode()).hexdigest()[:12]
+    cache = cache_dir / f"{scene.name}-{key}.pkl"
     if cache.exists():
         return pickle.loads(cache.read_bytes())
     tracks = tracks_dict(extract_structural_points(load_frames(scene), CalibrationConfig().spe))

@@ -10,7 +10,7 @@
 # (sc4dgs-calibrate on the same video, within CALIB_LIMIT_S) and then STAGE=train (the rest; ns-train finds the
 # calibration cached beside the video and reuses it). STAGE=all (default) does both in one call. CKPT_EVERY=K keeps
 # a checkpoint every K steps and runs ns-eval on each instead of the last only (held-out metrics against training
-# length, in one run).
+# length, in one run; each evaluation takes up to 90 s of the call).
 export PYTHONUNBUFFERED=1
 LOG=$OUT/main.log
 source bench/gpu_setup.sh > /tmp/setup.log 2>&1 || { tail -20 /tmp/setup.log | tee -a "$LOG"; exit 1; }
@@ -29,9 +29,10 @@ if [ "$STAGE" != train ]; then
 elif [ ! -f $W/clip/sc4dgs/calibration.json ]; then
   echo "STAGE=train: no calibration in $W (run STAGE=calibrate first, on the same warm machine)" | tee -a "$LOG"; exit 2
 else
-  rm -rf $W/runs $W/eval.json $W/eval.log  # an earlier training's checkpoint must not stand in for this one's
+  rm -rf $W/runs $W/eval*.json $W/eval*.log  # an earlier training's checkpoint or metrics must not stand in
 fi
-echo "stage $STAGE, masks: ${MASKS:-auto}, iterations ${ITERS:-3000}" | tee -a "$LOG"
+USED=$([ -d $W/clip/masks ] && echo given || echo estimated)  # STAGE=train: whatever STAGE=calibrate put there
+echo "stage $STAGE, masks: $USED, iterations ${ITERS:-3000}" | tee -a "$LOG"
 if [ "$STAGE" = calibrate ]; then
   t0=$(date +%s)
   timeout ${CALIB_LIMIT_S:-570} sc4dgs-calibrate --data $W/clip/clip.mp4 > "$OUT/calibrate.log" 2>&1
@@ -54,16 +55,19 @@ if [ -z "${CKPT_EVERY:-}" ]; then
   echo "ns-eval rc $?: $(python3 -c "import json; d=json.load(open('$W/eval.json')); print({k: round(v, 4) for k, v in d['results'].items()})" 2>&1)" | tee -a "$LOG"
 else  # every checkpoint: a config copy naming the step (ns-eval loads load_step)
   for ck in $W/runs/clip/sc4dgs/run/nerfstudio_models/step-*.ckpt; do
+    [ -e "$ck" ] || { echo "no checkpoint was saved" | tee -a "$LOG"; break; }
     n=$(basename $ck .ckpt); n=$((10#${n#step-}))
     sed "s/^load_step: null/load_step: $n/" $cfg > ${cfg%.yml}_$n.yml
+    grep -q "^load_step: $n$" ${cfg%.yml}_$n.yml || echo "config.yml has no 'load_step: null' line" | tee -a "$LOG"
+    rm -f $W/eval_$n.json
     timeout 90 ns-eval --load-config ${cfg%.yml}_$n.yml --output-path $W/eval_$n.json > $W/eval_$n.log 2>&1
     echo "ns-eval step $n rc $?: $(python3 -c "import json; d=json.load(open('$W/eval_$n.json')); print({k: round(v, 3) for k, v in d['results'].items() if 'std' not in k and 'rays' not in k})" 2>&1)" | tee -a "$LOG"
   done
 fi
-MASKS=${MASKS:-auto} python3 - <<'PY' 2>&1 | tee -a "$LOG"
+USED=$USED python3 - <<'PY' 2>&1 | tee -a "$LOG"
 import glob, json, os, cv2, numpy as np
 est = sorted(glob.glob("/tmp/job7/clip/sc4dgs/masks/*.png")); ref = sorted(glob.glob(".gpu/data/davis-bmx-trees/masks/*.png"))
-if os.environ["MASKS"] == "auto":  # with MASKS=given, sc4dgs/masks/ holds the given masks
+if os.environ["USED"] == "estimated" and est:  # with given masks, sc4dgs/masks/ holds a copy of them
     a = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in est])
     b = np.stack([cv2.imread(p, cv2.IMREAD_GRAYSCALE) > 0 for p in ref])
     print(f"estimated masks: {len(est)} frames, {100 * a.mean():.2f} % moving (given {100 * b.mean():.2f} %), "

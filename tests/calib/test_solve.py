@@ -115,11 +115,11 @@ def test_a_near_tie_goes_to_the_simpler_model():
 
 
 def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_reported():
-    """A translating fit that scored lower than the rotation (12821 against 12980, as on s43 orbit distant 160 px)
-    but explained only 90 % of the parallax floor (4.77 px against 80 sigmas of 0.0662 px = 5.30 px) is turned down,
+    """A translating fit that scored lower than the rotation (12821 against 12980, as once measured on s43 orbit
+    distant 160 px) but explained only 90 % of the parallax floor (4.77 px against 80 sigmas of 0.0662 px = 5.30 px) is turned down,
     and the warning says so; one that scored higher, reached the floor, lost frames or was under 85 % of it is not
     reported, nor is anything when the model was forced or the warning is off. A hand-held rotation's translating
-    fit also scores lower, but with far less parallax than the floor: no warning."""
+    fit also scores lower, with 77 % of the floor's parallax: under the 85 % the warning starts at."""
     from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
 
     def fit(name, score, parallax=0.0, frames=30):
@@ -128,7 +128,7 @@ def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_repor
 
     config, var = SolverConfig(), 0.0662 ** 2
     floor = config.min_parallax_sigmas * 0.0662
-    assert abs(floor - 5.296) < 1e-9  # the defaults this test was written for: 80 sigmas, warned from 85 %
+    assert abs(floor - 5.296) < 1e-9 and config.parallax_warning_fraction == 0.85  # the defaults written for
 
     def warning(fits, best, cfg=config, variance=var):
         return parallax_floor_warning(fits, best, variance, cfg, num_frames=30)
