@@ -219,8 +219,9 @@ class MaskEstimatorConfig:
     the hold's snapping (an object is held where it barely moves, so its own pixels would count as static), nor for
     the masks the calibration uses and the second pass's refits leave out: smaller masks there let points near a
     mover's outline in (on DAVIS the calibration turned from a rotation at 966.3 px to a translation at 944.4 px,
-    given masks 978.4 px, at the earlier 100-sigma parallax floor). On the 36 varied scenes of seeds 41-46 the mean IoU went from 0.7713 to 0.7984 (27 -> 29
-    at 0.7 or more), on the 48 tuning scenes from 0.9629 to 0.9569 (48 still; bench/RESULTS.md issue 10)."""
+    given masks 978.4 px, at the earlier 100-sigma parallax floor). On the 36 varied scenes of seeds 41-46 the mean
+    IoU went from 0.7713 to 0.7984 (27 -> 29 at 0.7 or more), on the 48 tuning scenes from 0.9629 to 0.9569 (48
+    still; bench/RESULTS.md issue 10)."""
     dilation_px: int = 0
     """Grow the final masks by this radius (pixels)."""
 
