@@ -118,8 +118,9 @@ def test_a_better_scoring_translating_fit_just_under_the_parallax_floor_is_repor
     """A translating fit that scored lower than the rotation (12821 against 12980, as once measured on s43 orbit
     distant 160 px) but explained only 90 % of the parallax floor (4.77 px against 80 sigmas of 0.0662 px = 5.30 px)
     is turned down, and the warning says so; one that scored higher, reached the floor, lost frames or was under
-    85 % of it is not reported, nor is anything when the model was forced or the warning is off. A hand-held rotation's translating
-    fit also scores lower, with 77 % of the floor's parallax: under the 85 % the warning starts at."""
+    85 % of it is not reported, nor is anything when the model was forced or the warning is off. A hand-held
+    rotation's translating fit also scores lower, with 77 % of the floor's parallax: under the 85 % the warning
+    starts at."""
     from sc4dgs_ns.calib.solve import ModelFit, parallax_floor_warning
 
     def fit(name, score, parallax=0.0, frames=30):
