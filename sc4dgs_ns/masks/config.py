@@ -110,6 +110,10 @@ class MaskEstimatorConfig:
     and drags the flow of thin near structures towards the background (a pole in the distant layout: 0.46-0.58 px
     off at 1, 0.13-0.16 at 0). Mean mask IoU at 0 against 1: tuning panel 0.961 vs 0.940, varied seeds 41-46 0.737
     vs 0.679 (RESULTS, issue 10)."""
+    flow_min_long_side_px: int = 480
+    """Frames whose long side is under this (pixels) are enlarged by the smallest integer factor that reaches it
+    before the flow, which is averaged back (0: never): OpenCV DIS matches 12-pixel patches, so in a small frame a
+    thin near structure or a small object shares its patches with the background."""
     flow_memory_gb: float = 2.0
     """Memory kept for the flows between frame pairs (about 8 a frame, 4.7 MB each at 960x540): beyond it the least
     recently used are dropped and computed again when needed (slower, the same masks)."""
@@ -243,6 +247,7 @@ class MaskEstimatorConfig:
             (_finite(self.max_misfit_fraction) and 0 < self.max_misfit_fraction <= 1, "max_misfit_fraction",
              "must be in (0, 1] (1: off)"),
             (self.flow_gap_frames >= 1, "flow_gap_frames", "must be >= 1"),
+            (0 <= self.flow_min_long_side_px <= 8192, "flow_min_long_side_px", "must be in 0-8192 (0: off)"),
             (self.refit_exclusion_passes >= 0, "refit_exclusion_passes", "must be >= 0 (0: off)"),
             (self.carry_gap_frames >= 1, "carry_gap_frames", "must be >= 1"),
             (self.flow_gap_levels >= 1, "flow_gap_levels", "must be >= 1"),

@@ -30,6 +30,7 @@ narrower band, and with GrabCut free to go into the quiet pixels, for the masks 
 from __future__ import annotations
 
 import functools
+import math
 from collections import OrderedDict
 from typing import Callable
 
@@ -51,14 +52,30 @@ def grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
-def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 0) -> np.ndarray:
+def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 0, upsample: int = 1) -> np.ndarray:
     """Optical flow ``[H, W, 2]`` (pixels, x then y) from ``grey_a`` to ``grey_b`` ``[H, W]`` uint8 (OpenCV DIS,
     medium preset), its last pyramid level ``finest_scale`` (0, the default of
     :attr:`MaskEstimatorConfig.flow_finest_scale`: full resolution, where thin near structures keep their own flow;
-    the preset's 1: half resolution, upsampled, in about half the time)."""
+    the preset's 1: half resolution, upsampled, in about half the time). With ``upsample`` > 1 the flow is computed
+    on both frames enlarged by that integer factor (bicubic) and averaged back over each pixel's block: DIS matches
+    patches of a fixed size in pixels (12 at this preset), too coarse for thin structures and small objects of a
+    small frame (see :func:`flow_upsample_factor`)."""
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     dis.setFinestScale(finest_scale)
-    return dis.calc(grey_a, grey_b, None)
+    if upsample == 1:
+        return dis.calc(grey_a, grey_b, None)
+    h, w = grey_a.shape
+    size = (w * upsample, h * upsample)
+    flow = dis.calc(cv2.resize(grey_a, size, interpolation=cv2.INTER_CUBIC),
+                    cv2.resize(grey_b, size, interpolation=cv2.INTER_CUBIC), None)
+    # an integer block average maps pixel centres onto pixel centres; displacements shrink by the factor
+    return (cv2.resize(flow, (w, h), interpolation=cv2.INTER_AREA) / upsample).astype(np.float32)
+
+
+def flow_upsample_factor(h: int, w: int, min_long_side_px: int) -> int:
+    """The smallest integer factor by which a ``h`` x ``w`` frame is enlarged for the flow (:func:`dense_flow`) so
+    that its long side reaches ``min_long_side_px`` (1: as it is, also for 0)."""
+    return max(1, math.ceil(min_long_side_px / max(h, w)))
 
 
 PIXEL_TO_OPENCV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
@@ -84,7 +101,7 @@ def brightness_gain(grey_i: np.ndarray, grey_j: np.ndarray, flow: np.ndarray, re
 
 
 def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | None, fb_threshold_px: float,
-              gain: float = 1.0, finest_scale: int = 0) -> tuple[np.ndarray, np.ndarray]:
+              gain: float = 1.0, finest_scale: int = 0, upsample: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Flow ``[H, W, 2]`` from frame i to frame j and where it is reliable ``[H, W]`` bool (forward-backward
     consistent, landing inside frame j).
 
@@ -92,7 +109,7 @@ def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | N
     first warped onto frame i by it, so that the flow only has to find what the rotation does not explain (smaller
     displacements, more accurate flow), and the flow returned is the composition. Frame j's values are scaled by
     ``gain`` first (e.g. :func:`brightness_gain`: the flow's refinement assumes constant brightness). ``finest_scale``
-    as in :func:`dense_flow`.
+    and ``upsample`` as in :func:`dense_flow`.
     """
     h, w = grey_i.shape
     H_cv = np.eye(3) if homography is None else PIXEL_TO_OPENCV @ homography @ np.linalg.inv(PIXEL_TO_OPENCV)
@@ -100,8 +117,8 @@ def pair_flow(grey_i: np.ndarray, grey_j: np.ndarray, homography: np.ndarray | N
         grey_j = np.clip(np.rint(grey_j.astype(np.float32) * gain), 0, 255).astype(np.uint8)
     warped = grey_j if homography is None else cv2.warpPerspective(
         grey_j, H_cv, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-    residual_flow = dense_flow(grey_i, warped, finest_scale)  # [H, W, 2] in frame i's coordinates
-    reliable = forward_backward_px(residual_flow, dense_flow(warped, grey_i, finest_scale)) <= fb_threshold_px
+    residual_flow = dense_flow(grey_i, warped, finest_scale, upsample)  # [H, W, 2] in frame i's coordinates
+    reliable = forward_backward_px(residual_flow, dense_flow(warped, grey_i, finest_scale, upsample)) <= fb_threshold_px
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     start = np.stack([gx + residual_flow[..., 0], gy + residual_flow[..., 1], np.ones_like(gx)], -1) @ H_cv.T
     target = start[..., :2] / np.where(np.abs(start[..., 2:]) < 1e-12, 1e-12, start[..., 2:])  # [H, W, 2]
@@ -769,18 +786,19 @@ def densify_masks(rgb: np.ndarray, w2c: np.ndarray, K: np.ndarray, max_inverse_d
         return K @ rotation @ np.linalg.inv(K) if config.rotation_compensated else None
 
     gains: dict[tuple[int, int], float] = {}  # frame j's brightness scale towards frame i, set with the flow
+    upsample = flow_upsample_factor(h, w, config.flow_min_long_side_px)
 
     def compute_flow(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
         homography_ij = homography(i, j)
         f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px,
-                                   finest_scale=config.flow_finest_scale)
+                                   finest_scale=config.flow_finest_scale, upsample=upsample)
         gains[(i, j)] = 1.0
         if config.gain_tolerance > 0:
             g = brightness_gain(greys[i], greys[j], f_ij, reliable)
             if abs(g - 1.0) > config.gain_tolerance:  # a lighting or exposure change: the flow again, compensated
                 gains[(i, j)] = g
                 f_ij, reliable = pair_flow(greys[i], greys[j], homography_ij, config.flow_fb_threshold_px, g,
-                                           config.flow_finest_scale)
+                                           config.flow_finest_scale, upsample)
         return f_ij, reliable
 
     def matched(i: int, j: int) -> np.ndarray:

@@ -16,6 +16,7 @@ from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, brightness_gain, candidate_regions, carry_regions,
                                    clean_mask, combine_gaps, depth_consistency_px, drop_static_explained, fill_holes,
+                                   flow_upsample_factor,
                                    hold_masks, joint_static_photometric_error, pair_flow, persistent_regions,
                                    refine_boundary, refit_translation_direction, regions_standing_out,
                                    static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
@@ -202,6 +203,36 @@ def test_full_resolution_flow_keeps_a_thin_bar_apart_from_the_background():
         background_error[scale] = float(np.median(np.abs(flow[5:-5, 55:W - 5, 0] - 1.0)))
     assert bar_error[0] < 0.25 * bar_error[1] and bar_error[1] > 0.3  # measured 0.06 px against 0.49 px
     assert max(background_error.values()) < 0.05
+
+
+def test_upsampled_flow_follows_a_bar_thinner_than_the_flow_patches():
+    """A 4 px bar moving 3 px before a background moving 1 px: at full resolution DIS's 12 px patches mix the bar
+    with the background (measured 0.18 px median error on the bar); on frames enlarged 2x (then averaged back) the
+    bar's flow is 0.03 px off, and the background stays exact."""
+    rng = np.random.default_rng(0)
+
+    def texture(shape, sigma):
+        t = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), sigma)
+        return cv2.normalize(t, None, 20, 235, cv2.NORM_MINMAX)
+
+    background, bar = texture((H, W + 20), 2.0), texture((H, 4), 1.0)
+
+    def frame(background_shift: int, bar_x: int) -> np.ndarray:
+        image = background[:, 10 - background_shift: 10 - background_shift + W].copy()
+        image[:, bar_x: bar_x + 4] = bar
+        return image.astype(np.uint8)
+
+    grey_i, grey_j = frame(0, 30), frame(1, 33)
+    bar_error, background_error = {}, {}
+    for upsample in (1, 2):
+        flow, _ = pair_flow(grey_i, grey_j, None, 1.0, upsample=upsample)
+        assert flow.shape == (H, W, 2) and flow.dtype == np.float32
+        bar_error[upsample] = float(np.median(np.abs(flow[5:-5, 31:33, 0] - 3.0)))
+        background_error[upsample] = float(np.median(np.abs(flow[5:-5, 55:W - 5, 0] - 1.0)))
+    assert bar_error[2] < 0.4 * bar_error[1] and bar_error[1] > 0.1
+    assert max(background_error.values()) < 0.02
+    assert [flow_upsample_factor(h, w, 480) for h, w in ((120, 160), (180, 240), (240, 320), (480, 854))] == [3, 2, 2, 1]
+    assert flow_upsample_factor(120, 160, 0) == 1
 
 
 def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
@@ -470,7 +501,9 @@ def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     whole flow follows it, so the slab is marked moving and the square only in part. A second pass, refitting
     without the pixels the first one marked, finds the slab static and the square whole (measured: slab 0.84-0.89
     -> 0.001, square IoU 0.50-0.57 -> 0.85-0.88 over these seeds). Where the first pass misses the square
-    altogether (a larger one, 2.0-2.4 m), the second cannot help, which is not tested here."""
+    altogether (a larger one, 2.0-2.4 m), the second cannot help, which is not tested here. Measured with the flow at
+    the frames' own 80 px (``flow_min_long_side_px`` 0); on the frames enlarged as by default, the flow alone keeps
+    the refit off the square and the first pass is already right, which is checked too."""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
@@ -480,8 +513,9 @@ def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     args = (video["rgb"], video["w2c"], video["K"], np.full(n, 1.5 / video["near_depth"]), [np.zeros((0, 2))] * n)
     slab, mover = video["slab_masks"], video["mover_masks"]
 
-    def scores(passes: int) -> tuple[float, float]:
-        masks, stats, _ = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes))
+    def scores(passes: int, min_long_side_px: int = 0) -> tuple[float, float]:
+        masks, stats, _ = densify_masks(*args, replace(MaskEstimatorConfig(), refit_exclusion_passes=passes,
+                                                       flow_min_long_side_px=min_long_side_px))
         assert stats["dense_passes"] == 1 + passes
         return (masks & slab).sum() / slab.sum(), (masks & mover).sum() / (masks | mover).sum()
 
@@ -489,6 +523,8 @@ def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     assert mover.mean() > 0.15 and slab_one > 0.8 and mover_one < 0.7, (mover.mean(), slab_one, mover_one)
     slab_two, mover_two = scores(1)
     assert slab_two < 0.05 and mover_two > 0.8, (slab_two, mover_two)
+    slab_enlarged, mover_enlarged = scores(0, MaskEstimatorConfig().flow_min_long_side_px)
+    assert slab_enlarged < 0.05 and mover_enlarged > 0.8, (slab_enlarged, mover_enlarged)
     assert densify_masks(*args, replace(MaskEstimatorConfig(), refit_translation=False))[1]["dense_passes"] == 1
 
 
@@ -752,9 +788,10 @@ def test_the_calibration_masks_are_the_same_masks_snapped_within_their_own_band(
 
 
 def test_densify_masks_matches_brightness_between_frames():
-    """The moving square under a lighting change (frames 0.8-1.2 x as bright): found with the brightness matched
-    (IoU 0.84 measured with the default full-resolution flow, 0.69 with the half-resolution one), worse without it
-    (0.66; 0.0 with the half-resolution flow, whose errors on the wall swamp it)."""
+    """The moving square under a lighting change (frames 0.8-1.2 x as bright), with the flow at the frames' own
+    80 px: found with the brightness matched (IoU 0.84 measured with the full-resolution flow, 0.69 with the
+    half-resolution one), worse without it (0.66; 0.0 with the half-resolution flow, whose errors on the wall swamp
+    it). On the frames enlarged as by default the flow is better either way (0.92 matched, 0.87 not)."""
     from dataclasses import replace
 
     from sc4dgs_ns.masks.dense import densify_masks
@@ -768,11 +805,13 @@ def test_densify_masks_matches_brightness_between_frames():
     def iou(masks: np.ndarray) -> float:
         return (masks & truth).sum() / max((masks | truth).sum(), 1)
 
-    masks, stats, _ = densify_masks(*args, MaskEstimatorConfig())
-    unmatched, unmatched_stats, _ = densify_masks(*args, replace(MaskEstimatorConfig(), gain_tolerance=0.0))
+    native = replace(MaskEstimatorConfig(), flow_min_long_side_px=0)
+    masks, stats, _ = densify_masks(*args, native)
+    unmatched, unmatched_stats, _ = densify_masks(*args, replace(native, gain_tolerance=0.0))
     assert stats["gain_matched_pairs"] > 0 and unmatched_stats["gain_matched_pairs"] == 0
     assert iou(masks) > 0.75 and iou(unmatched) < iou(masks) - 0.1
-    coarse = replace(MaskEstimatorConfig(), flow_finest_scale=1)
+    assert iou(densify_masks(*args, MaskEstimatorConfig())[0]) > 0.85
+    coarse = replace(native, flow_finest_scale=1)
     assert iou(densify_masks(*args, coarse)[0]) > 0.5
     assert iou(densify_masks(*args, replace(coarse, gain_tolerance=0.0))[0]) < 0.3
 

@@ -36,8 +36,8 @@ def _scene(tmp_path_factory, preset: str, layout: str):
 
 
 @pytest.mark.parametrize("preset, layout, measured", [
-    ("orbit", "room", 0.993), ("rotate", "room", 0.989), ("orbit", "box_room", 0.994), ("orbit", "facade", 0.987),
-    ("orbit", "distant", 0.973),
+    ("orbit", "room", 0.992), ("rotate", "room", 0.991), ("orbit", "box_room", 0.995), ("orbit", "facade", 0.987),
+    ("orbit", "distant", 0.974),
 ])
 def test_estimated_masks_match_the_generator(tmp_path_factory, preset, layout, measured):
     """IoU >= 0.7 (the acceptance) over all pixels; measured values in the parameters (seed 7 is one of the tuning

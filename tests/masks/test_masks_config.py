@@ -21,6 +21,7 @@ def test_defaults_validate():
     ("max_misfit_fraction", 0.0, "--config.masks-estimator.max-misfit-fraction"),
     ("calibration_rounds", 0, "--config.masks-estimator.calibration-rounds"),
     ("flow_finest_scale", -1, "--config.masks-estimator.flow-finest-scale"),
+    ("flow_min_long_side_px", -1, "--config.masks-estimator.flow-min-long-side-px"),
     ("intermediate_extra_starts", -1, "--config.masks-estimator.intermediate-extra-starts"),
     ("intermediate_share_margin", 1.5, "--config.masks-estimator.intermediate-share-margin"),
     ("residual_sigmas", float("nan"), "--config.masks-estimator.residual-sigmas"),
