@@ -113,7 +113,11 @@ class MaskEstimatorConfig:
     flow_min_long_side_px: int = 480
     """Frames whose long side is under this (pixels) are enlarged by the smallest integer factor that reaches it
     before the flow, which is averaged back (0: never): OpenCV DIS matches 12-pixel patches, so in a small frame a
-    thin near structure or a small object shares its patches with the background."""
+    thin near structure or a small object shares its patches with the background. Against 0, on the 36 varied
+    scenes of seeds 41-46 (96-320 px): mean mask IoU 0.835 -> 0.881, 31 -> 33 at 0.7 (s44 distant 320 px, its near
+    pole: 0.485 -> 0.961; s45 distant 160 px: 0.356 -> 0.821), calibrations within 1.5x of the given-mask ones 32
+    -> 35 (strict); the 48 tuning scenes (240 px): 0.958 -> 0.967; the whole calibration about 2x as long at these
+    sizes; frames of 480 px and more are unchanged (bench/RESULTS.md issue 10)."""
     flow_memory_gb: float = 2.0
     """Memory kept for the flows between frame pairs (about 8 a frame, 4.7 MB each at 960x540): beyond it the least
     recently used are dropped and computed again when needed (slower, the same masks)."""
