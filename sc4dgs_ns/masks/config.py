@@ -109,10 +109,11 @@ class MaskEstimatorConfig:
     at half resolution, upsampled, in about half the flow time (the dense stage takes 1.47x as long at 0 on DAVIS),
     and drags the flow of thin near structures towards the background (a pole in the distant layout: 0.46-0.58 px
     off at 1, 0.13-0.16 at 0). Mean mask IoU at 0 against 1: tuning panel 0.961 vs 0.940, varied seeds 41-46 0.737
-    vs 0.679 (RESULTS, issue 10)."""
+    vs 0.679 (RESULTS, issue 10; measured on frames not enlarged: flow_min_long_side_px 0). On enlarged frames the
+    levels are of the enlarged ones."""
     flow_min_long_side_px: int = 480
     """Frames whose long side is under this (pixels) are enlarged by the smallest integer factor that reaches it
-    before the flow, which is averaged back (0: never): OpenCV DIS matches 12-pixel patches, so in a small frame a
+    before the flow, which is averaged back (0: never): OpenCV DIS matches 8-pixel patches, so in a small frame a
     thin near structure or a small object shares its patches with the background. Against 0, on the 36 varied
     scenes of seeds 41-46 (96-320 px): mean mask IoU 0.835 -> 0.881, 31 -> 33 at 0.7 (s44 distant 320 px, its near
     pole: 0.485 -> 0.961; s45 distant 160 px: 0.356 -> 0.821), calibrations within 1.5x of the given-mask ones 32

@@ -43,7 +43,8 @@ from sc4dgs_ns.masks.config import MaskEstimatorConfig
 MIN_Z = 1e-6
 SNAP_STATIC_MARGIN_PX = 2
 """How far outside a found mask GrabCut may take pixels whose flow fits a static point (the flow's blur at an
-outline, at full-resolution flow; twice that per coarser finest level); beyond it they are left static
+outline, with the flow's last level at the frames' size; twice that per coarser finest level, enlarged frames or
+not); beyond it they are left static
 (:attr:`MaskEstimatorConfig.snap_static_fraction`)."""
 
 
@@ -56,10 +57,10 @@ def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 0, up
     """Optical flow ``[H, W, 2]`` (pixels, x then y) from ``grey_a`` to ``grey_b`` ``[H, W]`` uint8 (OpenCV DIS,
     medium preset), its last pyramid level ``finest_scale`` (0, the default of
     :attr:`MaskEstimatorConfig.flow_finest_scale`: full resolution, where thin near structures keep their own flow;
-    the preset's 1: half resolution, upsampled, in about half the time). With ``upsample`` > 1 the flow is computed
-    on both frames enlarged by that integer factor (bicubic) and averaged back over each pixel's block: DIS matches
-    patches of a fixed size in pixels (12 at this preset), too coarse for thin structures and small objects of a
-    small frame (see :func:`flow_upsample_factor`)."""
+    the preset's 1: half resolution, upsampled, in about half the time; both of the frames as given to DIS). With
+    ``upsample`` > 1 the flow is computed on both frames enlarged by that integer factor (bicubic) and averaged back
+    (:func:`shrink_flow`): DIS matches patches of a fixed size in pixels (8, stride 3, at this preset), too coarse
+    for thin structures and small objects of a small frame (see :func:`flow_upsample_factor`)."""
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     dis.setFinestScale(finest_scale)
     if upsample == 1:
@@ -68,8 +69,15 @@ def dense_flow(grey_a: np.ndarray, grey_b: np.ndarray, finest_scale: int = 0, up
     size = (w * upsample, h * upsample)
     flow = dis.calc(cv2.resize(grey_a, size, interpolation=cv2.INTER_CUBIC),
                     cv2.resize(grey_b, size, interpolation=cv2.INTER_CUBIC), None)
-    # an integer block average maps pixel centres onto pixel centres; displacements shrink by the factor
-    return (cv2.resize(flow, (w, h), interpolation=cv2.INTER_AREA) / upsample).astype(np.float32)
+    return shrink_flow(flow, upsample)
+
+
+def shrink_flow(flow: np.ndarray, factor: int) -> np.ndarray:
+    """The flow ``[H, W, 2]`` float32 of the original frame from ``flow`` ``[factor H, factor W, 2]`` float32 of the
+    frames enlarged ``factor`` x by ``cv2.resize`` (which maps pixel centres: ``x_big = (x + 0.5) factor - 0.5``):
+    the mean over each pixel's ``factor`` x ``factor`` block, whose centre is that pixel's, divided by ``factor``."""
+    h, w = flow.shape[0] // factor, flow.shape[1] // factor
+    return cv2.resize(flow, (w, h), interpolation=cv2.INTER_AREA) / np.float32(factor)
 
 
 def flow_upsample_factor(h: int, w: int, min_long_side_px: int) -> int:

@@ -56,7 +56,7 @@ def test_auto_without_masks_estimates_them_and_keeps_the_cameras(crossing, tmp_p
     gt = load_ground_truth(crossing)
     estimated = load_frames(crossing).masks  # the generator's masks
     written = np.stack([np.asarray(Image.open(out / "masks" / f"{n}.png")) > 0 for n in names])
-    assert mask_iou(written, estimated) > 0.5  # measured 0.65 at this size (0.9 at 240x180)
+    assert mask_iou(written, estimated) > 0.5  # measured 0.978 (0.65 with the flow at the frames' 160 px)
     m = camera_metrics(read_cameras(result.transforms_path), gt.cameras)
     assert m.focal_relative_error < 0.02 and m.ate_relative < 0.01  # issue 10's large-object acceptance
     assert Image.open(out / "masks.png").size[0] >= 160

@@ -16,10 +16,10 @@ from sc4dgs_ns.geometry import intrinsics_matrix, make_w2c, pixel_centres
 from sc4dgs_ns.masks.config import MaskEstimatorConfig
 from sc4dgs_ns.masks.dense import (background_residual_px, brightness_gain, candidate_regions, carry_regions,
                                    clean_mask, combine_gaps, depth_consistency_px, drop_static_explained, fill_holes,
-                                   flow_upsample_factor,
-                                   hold_masks, joint_static_photometric_error, pair_flow, persistent_regions,
-                                   refine_boundary, refit_translation_direction, regions_standing_out,
-                                   static_photometric_error, window_abs_difference, window_patches, warp_by_flow)
+                                   flow_upsample_factor, hold_masks, joint_static_photometric_error, pair_flow,
+                                   persistent_regions, refine_boundary, refit_translation_direction,
+                                   regions_standing_out, shrink_flow, static_photometric_error,
+                                   window_abs_difference, window_patches, warp_by_flow)
 
 H, W, F = 60, 80, 70.0
 K = intrinsics_matrix(F, F, W / 2, H / 2)
@@ -206,9 +206,9 @@ def test_full_resolution_flow_keeps_a_thin_bar_apart_from_the_background():
 
 
 def test_upsampled_flow_follows_a_bar_thinner_than_the_flow_patches():
-    """A 4 px bar moving 3 px before a background moving 1 px: at full resolution DIS's 12 px patches mix the bar
-    with the background (measured 0.18 px median error on the bar); on frames enlarged 2x (then averaged back) the
-    bar's flow is 0.03 px off, and the background stays exact."""
+    """A 4 px bar moving 3 px before a background moving 1 px: at the frames' size DIS's 8 px patches mix the bar
+    with the background (measured 0.16 px median error on the bar's inner columns); on frames enlarged 2x (then
+    averaged back) the bar's flow is 0.024 px off, and the background stays exact."""
     rng = np.random.default_rng(0)
 
     def texture(shape, sigma):
@@ -226,13 +226,34 @@ def test_upsampled_flow_follows_a_bar_thinner_than_the_flow_patches():
     bar_error, background_error = {}, {}
     for upsample in (1, 2):
         flow, _ = pair_flow(grey_i, grey_j, None, 1.0, upsample=upsample)
-        assert flow.shape == (H, W, 2) and flow.dtype == np.float32
+        assert flow.shape == (H, W, 2)
         bar_error[upsample] = float(np.median(np.abs(flow[5:-5, 31:33, 0] - 3.0)))
         background_error[upsample] = float(np.median(np.abs(flow[5:-5, 55:W - 5, 0] - 1.0)))
     assert bar_error[2] < 0.4 * bar_error[1] and bar_error[1] > 0.1
     assert max(background_error.values()) < 0.02
-    assert [flow_upsample_factor(h, w, 480) for h, w in ((120, 160), (180, 240), (240, 320), (480, 854))] == [3, 2, 2, 1]
+
+
+def test_flow_upsample_factor_is_the_smallest_integer_reaching_the_long_side():
+    sizes = ((120, 160), (180, 240), (240, 320), (72, 96), (360, 479), (270, 480), (480, 854))
+    assert [flow_upsample_factor(h, w, 480) for h, w in sizes] == [3, 2, 2, 5, 2, 1, 1]
     assert flow_upsample_factor(120, 160, 0) == 1
+
+
+@pytest.mark.parametrize("factor", [2, 3, 5])
+def test_shrink_flow_maps_pixel_centres(factor):
+    """A zoom about the centre, flow(x) = 0.1 (x - c) in pixels of the frame: sampled at the enlarged frame's pixel
+    centres (in its own pixels, factor x as large) and shrunk back, it is the frame's flow at its pixel centres; a
+    corner-aligned mapping would be off by (factor - 1) / 2 enlarged pixels."""
+    h, w = 12, 16
+    centre = np.array([w / 2, h / 2])
+
+    def zoom_flow(rows: int, cols: int, scale: int) -> np.ndarray:
+        x, y = np.meshgrid((np.arange(cols) + 0.5) / scale, (np.arange(rows) + 0.5) / scale)  # frame pixels
+        return (0.1 * scale * (np.stack([x, y], -1) - centre)).astype(np.float32)
+
+    shrunk = shrink_flow(zoom_flow(h * factor, w * factor, factor), factor)
+    assert shrunk.shape == (h, w, 2)
+    assert np.abs(shrunk - zoom_flow(h, w, 1)).max() < 1e-5
 
 
 def test_refine_boundary_snaps_a_blurred_mask_to_the_object():
@@ -502,7 +523,7 @@ def test_a_second_pass_refits_the_translation_without_a_large_mover(seed):
     without the pixels the first one marked, finds the slab static and the square whole (measured: slab 0.84-0.89
     -> 0.001, square IoU 0.50-0.57 -> 0.85-0.88 over these seeds). Where the first pass misses the square
     altogether (a larger one, 2.0-2.4 m), the second cannot help, which is not tested here. Measured with the flow at
-    the frames' own 80 px (``flow_min_long_side_px`` 0); on the frames enlarged as by default, the flow alone keeps
+    the frames' own 96 px (``flow_min_long_side_px`` 0); on the frames enlarged as by default, the flow alone keeps
     the refit off the square and the first pass is already right, which is checked too."""
     from dataclasses import replace
 
@@ -662,7 +683,7 @@ def test_a_flagged_track_keeps_a_region_too_small_to_be_kept_otherwise():
     untracked, _, _ = densify_masks(*args, [np.zeros((0, 2))] * n, replace(config, track_seeds=True))
     assert not unseeded.any() and not untracked.any()
     iou = [(m & t).sum() / (m | t).sum() for m, t in zip(seeded, truth)]
-    assert min(iou) > 0.5 and np.mean(iou) > 0.8, iou  # measured 0.59 / 0.84
+    assert min(iou) > 0.5 and np.mean(iou) > 0.8, iou  # measured 0.85 / 0.92 (0.59 / 0.84 at the frames' size)
 
 
 def test_quiet_pixels_fit_a_static_point_in_every_comparison_that_sees_them():
