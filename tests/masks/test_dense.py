@@ -178,24 +178,30 @@ def test_brightness_gain_undoes_a_lighting_change_before_the_flow(change):
     assert brightness_gain(grey_i, grey_j, flow, np.zeros((H, W), bool)) == 1.0  # nothing reliable: no gain
 
 
-def test_full_resolution_flow_keeps_a_thin_bar_apart_from_the_background():
-    """An 8 px textured bar moving 4 px in front of a background moving 1 px (the distant layout's near pole, where
-    the half-resolution flow drags the bar towards the background: RESULTS, issue 10). At ``finest_scale`` 0 the
-    bar's flow is much closer to its motion, and the background's stays exact at both."""
+def _bar_frames(bar_px: int, bar_sigma: float, bar_shift: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two ``[H, W]`` uint8 frames of a smooth background texture moving 1 px right and, at column 30 of the first,
+    a ``bar_px`` wide textured bar (blurred by ``bar_sigma``) moving ``bar_shift`` px right."""
     rng = np.random.default_rng(0)
 
     def texture(shape, sigma):
         t = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), sigma)
         return cv2.normalize(t, None, 20, 235, cv2.NORM_MINMAX)
 
-    background, bar = texture((H, W + 20), 2.0), texture((H, 8), 1.5)
+    background, bar = texture((H, W + 20), 2.0), texture((H, bar_px), bar_sigma)
 
     def frame(background_shift: int, bar_x: int) -> np.ndarray:
         image = background[:, 10 - background_shift: 10 - background_shift + W].copy()
-        image[:, bar_x: bar_x + 8] = bar
+        image[:, bar_x: bar_x + bar_px] = bar
         return image.astype(np.uint8)
 
-    grey_i, grey_j = frame(0, 30), frame(1, 34)  # background +1 px, bar +4 px
+    return frame(0, 30), frame(1, 30 + bar_shift)
+
+
+def test_full_resolution_flow_keeps_a_thin_bar_apart_from_the_background():
+    """An 8 px textured bar moving 4 px in front of a background moving 1 px (the distant layout's near pole, where
+    the half-resolution flow drags the bar towards the background: RESULTS, issue 10). At ``finest_scale`` 0 the
+    bar's flow is much closer to its motion, and the background's stays exact at both."""
+    grey_i, grey_j = _bar_frames(8, 1.5, 4)  # background +1 px, bar +4 px
     bar_error, background_error = {}, {}
     for scale in (1, 0):
         flow, _ = pair_flow(grey_i, grey_j, None, 1.0, finest_scale=scale)
@@ -209,20 +215,7 @@ def test_upsampled_flow_follows_a_bar_thinner_than_the_flow_patches():
     """A 4 px bar moving 3 px before a background moving 1 px: at the frames' size DIS's 8 px patches mix the bar
     with the background (measured 0.16 px median error on the bar's inner columns); on frames enlarged 2x (then
     averaged back) the bar's flow is 0.024 px off, and the background stays exact."""
-    rng = np.random.default_rng(0)
-
-    def texture(shape, sigma):
-        t = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), sigma)
-        return cv2.normalize(t, None, 20, 235, cv2.NORM_MINMAX)
-
-    background, bar = texture((H, W + 20), 2.0), texture((H, 4), 1.0)
-
-    def frame(background_shift: int, bar_x: int) -> np.ndarray:
-        image = background[:, 10 - background_shift: 10 - background_shift + W].copy()
-        image[:, bar_x: bar_x + 4] = bar
-        return image.astype(np.uint8)
-
-    grey_i, grey_j = frame(0, 30), frame(1, 33)
+    grey_i, grey_j = _bar_frames(4, 1.0, 3)
     bar_error, background_error = {}, {}
     for upsample in (1, 2):
         flow, _ = pair_flow(grey_i, grey_j, None, 1.0, upsample=upsample)
