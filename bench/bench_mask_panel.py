@@ -2,8 +2,9 @@
 compared on the same scenes in one run.
 
 Scenes: the tuning panel (``--tuning-seeds``, none when given empty: the six kinds of bench_masks.py at 240x180, 30 frames, supersample 1)
-and the varied draw (``--varied-seeds``: size, frames, texture, focal, noise, lighting and object count drawn per
-seed and kind, :func:`bench_masks.varied_config`). Every variant (``--variant NAME:key=value,...``, keys of
+the varied draw (``--varied-seeds``: size, frames, texture, focal, noise, lighting and object count drawn per
+seed and kind, :func:`bench_masks.varied_config`) and the generator's defaults (``--default-seeds``, none unless
+given: the six kinds at 320x240, 60 frames, supersample 3, one object). Every variant (``--variant NAME:key=value,...``, keys of
 ``MaskEstimatorConfig``; ``main`` = the defaults) estimates each scene's masks with its given masks hidden; the
 row is the IoU against the given masks. With ``--calibrate`` each variant runs the whole pipeline instead (masks
 estimated, then SPE and calibration with them) and each scene is also calibrated once with its given masks: the
@@ -53,7 +54,8 @@ SLACK_PCT = {"focal": 0.5, "ate": 0.25}
 """The slack of tests/masks/test_estimate.py (its SLACK, in percentage points)."""
 
 
-def scene_configs(tuning_seeds: list[int], varied_seeds: list[int]) -> list[tuple[str, SynthConfig]]:
+def scene_configs(tuning_seeds: list[int], varied_seeds: list[int], default_seeds: list[int] = ()
+                  ) -> list[tuple[str, SynthConfig]]:
     """(name, SynthConfig) of every panel scene."""
     from sc4dgs_ns.synth.config import SynthConfig
 
@@ -67,6 +69,10 @@ def scene_configs(tuning_seeds: list[int], varied_seeds: list[int]) -> list[tupl
         for preset, layout, path in SYNTHETIC:
             config, suffix = varied_config(preset, layout, path, seed)
             scenes.append((f"v{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "") + suffix, config))
+    for seed in dict.fromkeys(default_seeds):
+        for preset, layout, path in SYNTHETIC:
+            name = f"d{seed}-{preset}-{layout}" + ("-cross" if path == "cross" else "")
+            scenes.append((name, SynthConfig(preset=preset, layout=layout, object_path=path, seed=seed)))
     return scenes
 
 
@@ -197,7 +203,7 @@ def summarise(rows: list[dict], given: dict[str, dict]) -> list[str]:
     """One line per (variant, panel)."""
     lines = []
     for variant in dict.fromkeys(r["variant"] for r in rows):
-        for panel, prefix in (("tuning", "t"), ("varied", "v")):
+        for panel, prefix in (("tuning", "t"), ("varied", "v"), ("defaults", "d")):
             mine = [r for r in rows if r["variant"] == variant and r["scene"].startswith(prefix)]
             if not mine:
                 continue
@@ -228,6 +234,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tuning-seeds", type=int, nargs="*", default=list(range(8)))
     parser.add_argument("--varied-seeds", type=int, nargs="*", default=list(range(41, 47)))
+    parser.add_argument("--default-seeds", type=int, nargs="*", default=[],
+                        help="also the six kinds at the generator's defaults (320x240, 60 frames, supersample 3)")
     parser.add_argument("--variant", action="append", default=None, metavar="NAME[:key=value,...]",
                         help="estimator settings to compare (repeatable; default: main, the defaults)")
     parser.add_argument("--calibrate", action="store_true",
@@ -246,7 +254,7 @@ def main() -> None:
     names = [name for name, _ in variants]
     if len(set(names)) < len(names) or "given" in names:
         raise SystemExit("--variant: names must differ from each other and from 'given'")
-    scenes = [(n, c) for n, c in scene_configs(args.tuning_seeds, args.varied_seeds)
+    scenes = [(n, c) for n, c in scene_configs(args.tuning_seeds, args.varied_seeds, args.default_seeds)
               if not args.only or any(o in n for o in args.only)]
     given: dict[str, dict] = {}
     if args.given_rows:
