@@ -37,6 +37,12 @@ class MaskEstimatorConfig:
     the less confident tracks then bend the cameras, as a moving object does before a plane, whose homography
     leaves the two-view screening nothing to flag (measured: 0.89-1.38 on scenes the first calibration gets right,
     4.8 and 6.4 where it does not)."""
+    round_error_ratio: float = 1.5
+    """A later calibration round (after the flagged tracks are dropped) is kept only where it explains the tracks
+    both it and the round before used at most this many times worse (median reprojection error); otherwise the
+    round before and its flags stand. Dropping movers should fit the rest no worse; a round that does has fallen
+    into another basin (v48 room-cross: focal 282.4 px, ground truth 285, then 196.3 at a ratio of 1.76, and 43 %
+    of each frame masked instead of 14 %)."""
     intermediate_extra_starts: int = 6
     """Where the translating starts tried until two agree fit poorly (--config.solver.extra-starts-below-share), the
     intermediate calibrations try up to this many more (every focal not yet tried: the rotation model's, the
@@ -246,6 +252,7 @@ class MaskEstimatorConfig:
              "must be in [0, 1) (0: off)"),
             (_finite(self.confident_error_ratio) and self.confident_error_ratio >= 1, "confident_error_ratio",
              "must be >= 1"),
+            (self.round_error_ratio >= 1, "round_error_ratio", "must be >= 1 (inf: keep every round)"),
             (self.intermediate_extra_starts >= 0, "intermediate_extra_starts", "must be >= 0 (0: none)"),
             (_finite(self.intermediate_share_margin) and 0 <= self.intermediate_share_margin <= 1,
              "intermediate_share_margin", "must be in [0, 1]"),

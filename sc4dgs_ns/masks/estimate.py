@@ -77,6 +77,24 @@ def calibrate_without(tracks: dict, drop: np.ndarray, config: CalibrationConfig
     return result, kept, errors
 
 
+def used_tracks(calibration: tuple, num_tracks: int) -> np.ndarray:
+    """[H] bool: the tracks whose points a calibration (:func:`calibrate_without`'s triple) kept valid."""
+    result, kept, _ = calibration
+    used = np.zeros(num_tracks, bool)
+    used[kept[result.point_valid]] = True
+    return used
+
+
+def error_ratio(a: tuple, b: tuple, tracks: np.ndarray) -> float:
+    """How many times worse the calibration ``a`` explains the tracks ``tracks`` [H] bool than ``b`` does (both
+    :func:`calibrate_without` triples; the median reprojection scores over the tracks scored by both); NaN where
+    there is none."""
+    both = tracks & np.isfinite(a[2]) & np.isfinite(b[2])
+    if not both.any():
+        return float("nan")
+    return float(np.median(a[2][both]) / max(float(np.median(b[2][both])), 1e-12))
+
+
 def check_with_confident_tracks(tracks: dict, moving: np.ndarray, two_view: np.ndarray, first: tuple,
                                 config: CalibrationConfig) -> tuple[tuple, dict]:
     """The first calibration ``first`` (:func:`calibrate_without` of the tracks not ``moving`` [H]), or the one on
@@ -94,12 +112,9 @@ def check_with_confident_tracks(tracks: dict, moving: np.ndarray, two_view: np.n
         second = calibrate_without(tracks, ~confident, config)
     except InputError:  # too few confident tracks to calibrate on: nothing to check against
         return first, {"confident_tracks": int(confident.sum()), "confident_calibration": "failed"}
-    used = np.zeros(len(moving), bool)
-    used[second[1][second[0].point_valid]] = True
-    both = used & np.isfinite(first[2]) & np.isfinite(second[2])
-    if not both.any():
+    ratio = error_ratio(first, second, used_tracks(second, len(moving)))
+    if not np.isfinite(ratio):
         return first, {"confident_tracks": int(confident.sum()), "confident_calibration": "no common tracks"}
-    ratio = float(np.median(first[2][both]) / max(float(np.median(second[2][both])), 1e-12))
     replaced = ratio > settings.confident_error_ratio
     return (second if replaced else first), {"confident_tracks": int(confident.sum()), "confident_error_ratio": ratio,
                                              "confident_calibration": "used" if replaced else "agrees"}
@@ -109,7 +124,8 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
                        ) -> tuple[np.ndarray, SolveResult, np.ndarray, dict]:
     """The tracks (arrays of tracks.npz, ``H`` of them) that move independently of the camera: two-view screening,
     then ``calibration_rounds`` calibrations on the others, the first checked against the confident-static tracks
-    (:func:`check_with_confident_tracks`). Returns (moving [H] bool, the last calibration, the ids of the tracks it
+    (:func:`check_with_confident_tracks`), each later one kept only where it explains the tracks both used at most
+    :attr:`MaskEstimatorConfig.round_error_ratio` times worse than the one before. Returns (moving [H] bool, the last calibration, the ids of the tracks it
     used [H'] (its point i is track ``kept[i]``), stats); ``timings`` gets the seconds."""
     settings = config.masks_estimator
     timings = timings if timings is not None else {}
@@ -126,16 +142,22 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
     stats.update(check)
     for round_index in range(settings.calibration_rounds):
         result, kept, errors = calibration
-        reference = np.zeros(num_tracks, bool)
-        reference[kept[result.point_valid]] = True
+        reference = used_tracks(calibration, num_tracks)
         flagged, threshold = flag_outliers(errors, settings.residual_sigmas, settings.min_residual_px, reference)
         stats["rounds"].append({"flagged": int(flagged.sum()), "threshold_px": threshold,
                                 "motion": result.motion, "focal_px": result.focal_px})
         if np.array_equal(flagged, moving):
             break
         moving = flagged
-        if round_index + 1 < settings.calibration_rounds:
-            calibration = calibrate_without(tracks, moving, config)
+        if round_index + 1 == settings.calibration_rounds:
+            break
+        candidate = calibrate_without(tracks, moving, config)
+        ratio = error_ratio(candidate, calibration, reference & used_tracks(candidate, num_tracks))
+        stats["rounds"][-1]["next_error_ratio"] = ratio
+        if ratio > settings.round_error_ratio:  # the next round fell into another basin: keep this one
+            stats["rounds"][-1]["next_rejected"] = True
+            break
+        calibration = candidate
     timings["calibrate"] = time.perf_counter() - tic
     return moving, result, kept, stats
 

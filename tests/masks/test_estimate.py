@@ -259,6 +259,42 @@ def test_a_first_calibration_bent_by_the_less_confident_tracks_is_replaced():
     assert stats == {}
 
 
+def test_a_calibration_round_that_explains_the_common_tracks_worse_is_not_kept(monkeypatch):
+    """v48 room-cross: the first calibration had focal 282.4 px (285 true); the round without its flagged tracks
+    fell to 196.3 px, explaining the tracks both used 1.76x worse, and masked 43 % of each frame instead of 14 %.
+    Here the second calibration has the true cameras and a focal 30 % off: it is not kept, the first calibration
+    and its flags stand; with the check off (round_error_ratio inf) it is."""
+    import sc4dgs_ns.masks.estimate as estimate_module
+
+    ids, uv, moving, w2c = geometry_tracks(num_frames=12)
+    num = ids.shape[1]
+    track_arrays = {"point_ids": ids, "points_2d": uv, "num_points": num}
+    focals = []
+
+    def fake_calibrate(tracks, drop, config):  # the true cameras, the focal of the call's turn
+        focal = FOCAL if not focals else 0.7 * FOCAL
+        focals.append(focal)
+        result = SolveResult(w2c=w2c, focal_px=focal, k1=0.0, cx=WIDTH / 2, cy=HEIGHT / 2,
+                             points=np.zeros((int((~drop).sum()), 3)), point_valid=np.ones(int((~drop).sum()), bool),
+                             obs_error_px=np.zeros(0), obs_inlier=np.zeros(0, bool), motion="translating",
+                             message="", timings_s={})
+        return result, np.flatnonzero(~drop), reprojection_scores(ids, uv, num, w2c, focal, WIDTH / 2, HEIGHT / 2)
+
+    monkeypatch.setattr(estimate_module, "calibrate_without", fake_calibrate)
+    monkeypatch.setattr(estimate_module, "epipolar_scores", lambda *args: np.zeros(num))  # nothing flagged there
+    settings = MaskEstimatorConfig(confident_quantile=0)
+    flagged, result, _, stats = estimate_module.flag_moving_tracks(
+        track_arrays, CalibrationConfig(masks_estimator=settings))
+    assert focals == [FOCAL, 0.7 * FOCAL]
+    assert stats["rounds"][0]["next_rejected"] and stats["rounds"][0]["next_error_ratio"] > 2
+    assert result.focal_px == FOCAL and len(stats["rounds"]) == 1
+    assert not (flagged & ~moving).any() and flagged[moving].sum() >= 14  # the first's flags (measured 14 of 15)
+    focals.clear()
+    _, result, _, stats = estimate_module.flag_moving_tracks(
+        track_arrays, CalibrationConfig(masks_estimator=replace(settings, round_error_ratio=float("inf"))))
+    assert result.focal_px == 0.7 * FOCAL and "next_rejected" not in stats["rounds"][0]
+
+
 SLACK = {"focal": 0.005, "ate": 0.0025, "rotation_deg": 0.15}
 """Half the acceptance targets of tests/calib/panel.py (focal 1 %, ATE 0.5 %, rotation 0.3 deg): errors of the
 given-mask calibration are often 0.01 % or less, where a ratio means nothing (measured with the denser SPE of
