@@ -125,8 +125,9 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
     """The tracks (arrays of tracks.npz, ``H`` of them) that move independently of the camera: two-view screening,
     then ``calibration_rounds`` calibrations on the others, the first checked against the confident-static tracks
     (:func:`check_with_confident_tracks`), each later one kept only where it explains the tracks both used at most
-    :attr:`MaskEstimatorConfig.round_error_ratio` times worse than the one before. Returns (moving [H] bool, the last calibration, the ids of the tracks it
-    used [H'] (its point i is track ``kept[i]``), stats); ``timings`` gets the seconds."""
+    :attr:`MaskEstimatorConfig.round_error_ratio` times worse than the one before. Returns (moving [H] bool, the
+    last calibration kept, the ids of the tracks it used [H'] (its point i is track ``kept[i]``), stats);
+    ``timings`` gets the seconds."""
     settings = config.masks_estimator
     timings = timings if timings is not None else {}
     tic = time.perf_counter()
@@ -153,7 +154,7 @@ def flag_moving_tracks(tracks: dict, config: CalibrationConfig, timings: dict | 
             break
         candidate = calibrate_without(tracks, moving, config)
         ratio = error_ratio(candidate, calibration, reference & used_tracks(candidate, num_tracks))
-        stats["rounds"][-1]["next_error_ratio"] = ratio
+        stats["rounds"][-1]["next_error_ratio"] = ratio if np.isfinite(ratio) else None  # None: no common track
         if ratio > settings.round_error_ratio:  # the next round fell into another basin: keep this one
             stats["rounds"][-1]["next_rejected"] = True
             break
