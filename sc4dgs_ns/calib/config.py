@@ -82,6 +82,11 @@ class SolverConfig:
     """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
     """Stop trying translating starts once two screen to focals this close (relative)."""
+    linear_restart: bool = True
+    """Also restart the freed rotation-only translating fit from its own rotations, with every translation and point
+    solved again at once by linear least squares (calib.initialise.translations_from_rotations): where its
+    translations stalled on their way from zero (a distant scene whose first frames took the whole motion), the
+    restart reaches the minimum the start missed. Both fits compete on their scores."""
     extra_translating_starts: int = 0
     """After the starts that rule tries, try up to this many more incremental starts from the focals not yet tried
     (each distinct one once; 0: none). An extra start's fit is eligible only where its inlier share is at least

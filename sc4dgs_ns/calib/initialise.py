@@ -8,6 +8,8 @@
   along the video, multi-view triangulation and periodic bundle adjustment, for one focal hypothesis.
 * :func:`initialise_rotation` (rotation-dominant video): rotations chained from homographies, points as far
   directions, refined by a rotation-only bundle adjustment.
+* :func:`translations_from_rotations`: every translation and point at once, linear, for known rotations and focal
+  (a restart for a translating fit whose translations stalled on the way from zero).
 """
 
 from __future__ import annotations
@@ -342,3 +344,60 @@ def initialise_rotation(obs: Observations, summary: MotionSummary, focal: float,
     rec, _ = bundle_adjust(rec, obs, BundleOptions(refine_translation=False, max_iterations=iterations,
                                                    loss="huber", loss_scale_px=2.0))
     return rec
+
+
+def translations_from_rotations(R: np.ndarray, focal_px: float, cx: float, cy: float, obs: Observations,
+                                keep: np.ndarray, iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Translations and points for known world-to-camera rotations, all at once, by linear least squares.
+
+    Each sighting (u, v) of point X in frame i asks ``p = R_i X + t_i`` to lie on its viewing ray: ``p_x - x p_z =
+    0`` and ``p_y - y p_z = 0`` with ``(x, y) = ((u - cx) / f, (v - cy) / f)``. The points are eliminated per point
+    (Schur complement), frame 0's translation is fixed at 0 (the gauge) and the rest is the eigenvector of the least
+    eigenvalue (unit norm: the scale), its sign the one that puts most sightings in front of their cameras. The
+    residuals are depth x reprojection error, so ``iterations`` rounds reweight each sighting by 1 / its depth.
+
+    Args:
+        R: [N, 3, 3] world-to-camera rotations.
+        focal_px, cx, cy: intrinsics (pixels, pixel-centre convention).
+        obs: the sightings.
+        keep: [M] bool, the sightings used (e.g. a fit's inliers).
+        iterations: solves, each reweighting by the depths of the one before.
+
+    Returns:
+        (t [N, 3] world-to-camera translations, points [H, 3]; 0 for points without a kept sighting).
+    """
+    n, h = obs.num_frames, obs.num_points
+    frame, point, uv = obs.frame[keep], obs.point[keep], obs.uv[keep]
+    x, y = (uv[:, 0] - cx) / focal_px, (uv[:, 1] - cy) / focal_px
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    A0 = np.stack([np.stack([one, zero, -x], 1), np.stack([zero, one, -y], 1)], 1)  # [M, 2, 3]
+    order = np.argsort(point, kind="stable")
+    starts = np.searchsorted(point[order], np.arange(h + 1))
+    count = np.diff(starts)[point[order]]  # [M] sightings of each sorted sighting's point
+    left = np.repeat(order, count)  # every (sighting, sighting of the same point) pair
+    offset = np.arange(len(left)) - np.repeat(np.cumsum(count) - count, count)
+    right = order[np.repeat(starts[point[order]], count) + offset]
+    weight = np.ones(len(frame))
+    t, points = np.zeros((n, 3)), np.zeros((h, 3))
+    for _ in range(iterations):
+        A = A0 * weight[:, None, None]
+        C = np.einsum("mkc,mkd->mcd", np.einsum("mkc,mcd->mkd", A, R[frame]), A)  # [M, 3, 3] X-t coupling
+        Txx = np.zeros((h, 3, 3))
+        np.add.at(Txx, point, np.einsum("mkc,mcd,mke->mde", A, R[frame], np.einsum("mkc,mcd->mkd", A, R[frame])))
+        ridge = 1e-9 * np.trace(Txx, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-12 * np.eye(3)
+        Txx_inv = np.linalg.inv(Txx + ridge)  # [H, 3, 3]
+        S = np.zeros((n, 3, n, 3))
+        np.add.at(S, (frame, slice(None), frame), np.einsum("mkc,mkd->mcd", A, A))
+        pair = np.einsum("pcd,pce,pef->pdf", C[left], Txx_inv[point[left]], C[right])  # [pairs, 3, 3]
+        np.add.at(S, (frame[left], slice(None), frame[right]), -pair)
+        S = S.reshape(3 * n, 3 * n)[3:, 3:]
+        _, vectors = np.linalg.eigh(0.5 * (S + S.T))
+        t = np.concatenate([np.zeros(3), vectors[:, 0]]).reshape(n, 3)
+        coupling = np.zeros((h, 3))
+        np.add.at(coupling, point, np.einsum("mcd,md->mc", C, t[frame]))
+        points = -np.einsum("hcd,hd->hc", Txx_inv, coupling)
+        depth = np.einsum("mij,mj->mi", R[frame], points[point])[:, 2] + t[frame, 2]
+        if (depth > 0).mean() < 0.5:
+            t, points, depth = -t, -points, -depth
+        weight = 1.0 / np.maximum(np.abs(depth), max(float(np.percentile(np.abs(depth), 5)), 1e-12))
+    return t, points

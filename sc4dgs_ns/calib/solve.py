@@ -11,7 +11,7 @@ import numpy as np
 
 from sc4dgs_ns.calib.config import SolverConfig
 from sc4dgs_ns.calib.initialise import (frame_table, initialise_incremental, initialise_rotation, motion_summary,
-                                        point_table, register_frame, triangulate)
+                                        point_table, register_frame, translations_from_rotations, triangulate)
 from sc4dgs_ns.calib.optimise import BundleOptions, Observations, Reconstruction, bundle_adjust, project
 from sc4dgs_ns.errors import InputError
 from sc4dgs_ns.geometry import make_w2c
@@ -212,6 +212,7 @@ class ModelFit:
     parallax_px: float = 0.0  # 90th percentile over its points of the parallax its cameras see (pixels)
     frames_explained: int = 0  # frames with at least SolverConfig.min_frame_inliers inlier observations
     extra: bool = False  # from an extra start (SolverConfig.extra_translating_starts)
+    completed: bool = False  # a translating fit's full adjustment ran (else only its screening one)
     note: str = ""
 
     def summary(self) -> dict:
@@ -220,7 +221,7 @@ class ModelFit:
                 "focal_init": self.focal_init, "focal_px": self.focal_px, "inlier_share": float(self.inlier.mean()),
                 "rms_inlier_px": float(np.sqrt(np.mean(self.err[self.inlier] ** 2))) if self.inlier.any() else 0.0,
                 "parallax_px": self.parallax_px, "frames_explained": self.frames_explained, "extra": self.extra,
-                "note": self.note}
+                "completed": self.completed, "note": self.note}
 
 
 def num_model_params(name: str, num_frames: int, num_points: int) -> int:
@@ -315,7 +316,8 @@ def _fit_translating(rec: Reconstruction, valid: np.ndarray, obs: Observations, 
 def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit | None, cx: float, cy: float,
                       config: SolverConfig, timings: dict) -> list[ModelFit]:
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
-    that reaches planar or distant scenes under translation, where a homography also explains two views), then
+    that reaches planar or distant scenes under translation, where a homography also explains two views) and, with
+    ``config.linear_restart``, that fit's rotations with its translations and points solved again linearly, then
     incremental reconstructions from its focal and the focal hypotheses (at most ``config.max_incremental_starts``)
     until one screens to a focal already found; then, where the lowest-scoring of these keeps less than
     ``config.extra_starts_below_share`` of the observations, up to ``config.extra_translating_starts`` from the
@@ -327,6 +329,12 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         rec.points = rec.points / np.maximum(np.linalg.norm(rec.points, axis=1, keepdims=True), 1e-12)
         fits.append(_fit_translating(rec, rotation.valid.copy(), obs, config, "rotation-only solution, translations "
                                      "and depths freed", rotation.focal_px))
+        if config.linear_restart:
+            freed = fits[0]
+            t, points = translations_from_rotations(freed.rec.R, freed.focal_px, cx, cy, obs, freed.inlier)
+            rec = Reconstruction(freed.rec.R.copy(), t, points, freed.focal_px, freed.rec.k1, cx, cy)
+            fits.append(_fit_translating(rec, freed.valid.copy(), obs, config, "the freed fit's rotations, "
+                                         "translations and points solved again linearly", freed.focal_px))
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
     tried: list[float] = []
@@ -524,18 +532,25 @@ def solve(obs: Observations, width: int, height: int, config: SolverConfig) -> S
                          "started from these tracks; use --config.solver.motion auto")
     var = score_fits(fits, config.outlier_sigmas)
     eligible = _eligible(fits, var, config, obs)
-    screened = [f for f in near_best(eligible, config.close_score_fraction) if f.name == "translating"]
-    if screened:  # the preferred near-best screened translating fit, completed, then judged again
-        top = preferred_fit(screened, config.tie_inlier_share_margin)
+
+    def complete(top: ModelFit) -> tuple[list[ModelFit], float, list[ModelFit]]:
+        """The fits with ``top`` completed (its full adjustment), scored and screened again."""
         tic = time.perf_counter()
         refined = _fit_translating(top.rec, top.valid, obs, config, top.init, top.focal_init, rounds=3,
                                    max_iterations=config.final_iterations)
-        refined.extra = top.extra
+        refined.extra, refined.completed = top.extra, True
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
-        fits = [refined if f is top else f for f in fits]
-        var = score_fits(fits, config.outlier_sigmas)
-        eligible = _eligible(fits, var, config, obs)
+        done = [refined if f is top else f for f in fits]
+        var = score_fits(done, config.outlier_sigmas)
+        return done, var, _eligible(done, var, config, obs)
+
+    screened = [f for f in near_best(eligible, config.close_score_fraction) if f.name == "translating"]
+    if screened:  # the preferred near-best screened translating fit, completed, then judged again
+        fits, var, eligible = complete(preferred_fit(screened, config.tie_inlier_share_margin))
     best = choose_fit(eligible, config.close_score_fraction, config.tie_inlier_share_margin)
+    while best.name == "translating" and not best.completed:  # another screened fit won: complete it too
+        fits, var, eligible = complete(best)
+        best = choose_fit(eligible, config.close_score_fraction, config.tie_inlier_share_margin)
     per_model = {}
     for f in sorted(eligible, key=lambda f: f.score):
         per_model.setdefault(f.name, f)

@@ -81,6 +81,12 @@ def test_every_model_is_scored_and_a_model_can_be_forced():
         assert 0 < f["inlier_share"] <= 1 and np.isfinite(f["focal_px"]) and f["num_params"] > 0
     assert set(scores) == {"static", "rotation", "translating"}
     assert auto.motion == "translating" and scores["translating"] < min(scores["rotation"], scores["static"])
+    chosen = [f for f in auto.models if f["model"] == "translating" and f["init"] in auto.message]
+    assert chosen and all(f["completed"] for f in chosen)  # the winner had its full adjustment, not only screening
+    inits = [f["init"] for f in auto.models]
+    assert any("solved again linearly" in i for i in inits)  # SolverConfig.linear_restart
+    without = solve(obs, st.width, st.height, SolverConfig(linear_restart=False))
+    assert not any("solved again linearly" in f["init"] for f in without.models)
     forced = solve(obs, st.width, st.height, SolverConfig(motion="rotation"))
     assert forced.motion == "rotation" and {f["model"] for f in forced.models} == {"rotation"}
     assert "forced" in forced.message
