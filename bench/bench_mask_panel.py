@@ -76,17 +76,18 @@ def scene_configs(tuning_seeds: list[int], varied_seeds: list[int], default_seed
     return scenes
 
 
-def parse_variant(text: str) -> tuple[str, dict]:
-    """``NAME[:key=value,...]`` -> (name, {key: value}) with values typed like the MaskEstimatorConfig field."""
+def parse_variant(text: str, defaults: object = None) -> tuple[str, dict]:
+    """``NAME[:key=value,...]`` -> (name, {key: value}) with values typed like the fields of ``defaults`` (a config
+    dataclass instance; MaskEstimatorConfig's defaults when None)."""
     from sc4dgs_ns.masks.config import MaskEstimatorConfig
 
+    defaults = MaskEstimatorConfig() if defaults is None else defaults
     name, _, assignments = text.partition(":")
-    defaults = MaskEstimatorConfig()
     settings = {}
     for item in filter(None, assignments.split(",")):
         key, _, value = item.partition("=")
         if not hasattr(defaults, key):
-            raise SystemExit(f"--variant {text}: MaskEstimatorConfig has no setting {key!r}")
+            raise SystemExit(f"--variant {text}: {type(defaults).__name__} has no setting {key!r}")
         kind = type(getattr(defaults, key))
         if kind is bool and value.lower() not in ("0", "1", "false", "true"):
             raise SystemExit(f"--variant {text}: {key} takes 0, 1, false or true")

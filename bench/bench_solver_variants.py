@@ -28,24 +28,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "calib"))
 
 
-def parse_variant(text: str) -> tuple[str, dict]:
-    """``NAME[:key=value,...]`` -> (name, {key: value}) with values typed like the SolverConfig field."""
-    from sc4dgs_ns.calib.config import SolverConfig
-
-    name, _, assignments = text.partition(":")
-    defaults = SolverConfig()
-    settings = {}
-    for item in filter(None, assignments.split(",")):
-        key, _, value = item.partition("=")
-        if not hasattr(defaults, key):
-            raise SystemExit(f"--variant {text}: SolverConfig has no setting {key!r}")
-        kind = type(getattr(defaults, key))
-        if kind is bool and value.lower() not in ("0", "1", "false", "true"):
-            raise SystemExit(f"--variant {text}: {key} takes 0, 1, false or true")
-        settings[key] = (value.lower() in ("1", "true")) if kind is bool else kind(value)
-    return name, settings
-
-
 def scene_row(job: tuple[str, list[tuple[str, dict]], str]) -> dict:
     """One scene: its tracks solved per variant, scored against the generator's cameras."""
     from bench_parallax_floor import scene_tracks
@@ -87,8 +69,10 @@ def render(job: tuple[str, object]) -> str:
 
 
 def main() -> None:
-    from bench_mask_panel import scene_configs
+    from bench_mask_panel import parse_variant, scene_configs
     from panel import panel
+
+    from sc4dgs_ns.calib.config import SolverConfig
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tuning-seeds", type=int, nargs="*", default=[])
@@ -103,7 +87,7 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/sc4dgs_solver_variants"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    variants = [parse_variant(v) for v in (args.variant or ["main"])]
+    variants = [parse_variant(v, SolverConfig()) for v in (args.variant or ["main"])]
     jobs = [(str(args.workdir / "scenes" / name), config)
             for name, config in scene_configs(args.tuning_seeds, args.varied_seeds, args.default_seeds)]
     if args.panel_seeds:
