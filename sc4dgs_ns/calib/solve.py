@@ -317,12 +317,14 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
                       config: SolverConfig, timings: dict) -> list[ModelFit]:
     """Translating fits: first the rotation-only solution with its translations and point depths freed (the start
     that reaches planar or distant scenes under translation, where a homography also explains two views) and, with
-    ``config.linear_restart``, that fit's rotations with its translations and points solved again linearly, then
-    incremental reconstructions from its focal and the focal hypotheses (at most ``config.max_incremental_starts``)
+    ``config.linear_restart``, that fit's rotations with its translations and points solved again linearly (not
+    an independent start: it neither stops the incremental starts nor decides the extra ones), then incremental
+    reconstructions from the freed fit's focal and the focal hypotheses (at most ``config.max_incremental_starts``)
     until one screens to a focal already found; then, where the lowest-scoring of these keeps less than
     ``config.extra_starts_below_share`` of the observations, up to ``config.extra_translating_starts`` from the
     focals not yet tried (``extra``)."""
     fits: list[ModelFit] = []
+    restart: list[ModelFit] = []
     if rotation is not None:
         tic = time.perf_counter()
         rec = rotation.rec.copy()
@@ -333,8 +335,8 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
             freed = fits[0]
             t, points = translations_from_rotations(freed.rec.R, freed.focal_px, cx, cy, obs, freed.inlier)
             rec = Reconstruction(freed.rec.R.copy(), t, points, freed.focal_px, freed.rec.k1, cx, cy)
-            fits.append(_fit_translating(rec, freed.valid.copy(), obs, config, "the freed fit's rotations, "
-                                         "translations and points solved again linearly", freed.focal_px))
+            restart.append(_fit_translating(rec, freed.valid.copy(), obs, config, "the freed fit's rotations, "
+                                            "translations and points solved again linearly", freed.focal_px))
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
     tried: list[float] = []
@@ -351,7 +353,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     if fits and config.extra_translating_starts:  # score the fits so far: is the best one poor?
         score_fits(fits, config.outlier_sigmas)
         if float(min(fits, key=lambda f: f.score).inlier.mean()) >= config.extra_starts_below_share:
-            return fits
+            return fits + restart
     for focal0 in focals:
         if extra >= config.extra_translating_starts:
             break
@@ -363,7 +365,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         if fit is not None:
             fit.extra = True
             fits.append(fit)
-    return fits
+    return fits + restart
 
 
 def _incremental_fit(obs: Observations, focal0: float, cx: float, cy: float, config: SolverConfig,
