@@ -353,7 +353,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     if fits and config.extra_translating_starts:  # score the fits so far: is the best one poor?
         score_fits(fits, config.outlier_sigmas)
         if float(min(fits, key=lambda f: f.score).inlier.mean()) >= config.extra_starts_below_share:
-            return fits + restart
+            return fits[:1] + restart + fits[1:]
     for focal0 in focals:
         if extra >= config.extra_translating_starts:
             break
@@ -365,7 +365,7 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         if fit is not None:
             fit.extra = True
             fits.append(fit)
-    return fits + restart
+    return fits[:1] + restart + fits[1:]
 
 
 def _incremental_fit(obs: Observations, focal0: float, cx: float, cy: float, config: SolverConfig,
