@@ -377,13 +377,15 @@ def translations_from_rotations(R: np.ndarray, focal_px: float, cx: float, cy: f
     left = np.repeat(order, count)  # every (sighting, sighting of the same point) pair
     offset = np.arange(len(left)) - np.repeat(np.cumsum(count) - count, count)
     right = order[np.repeat(starts[point[order]], count) + offset]
+    R_seen = R[frame]  # [M, 3, 3]
     weight = np.ones(len(frame))
     t, points = np.zeros((n, 3)), np.zeros((h, 3))
     for _ in range(iterations):
         A = A0 * weight[:, None, None]
-        C = np.einsum("mkc,mkd->mcd", np.einsum("mkc,mcd->mkd", A, R[frame]), A)  # [M, 3, 3] X-t coupling
+        AR = np.einsum("mkc,mcd->mkd", A, R_seen)  # [M, 2, 3] the rows' coefficients of the point
+        C = np.einsum("mkc,mkd->mcd", AR, A)  # [M, 3, 3] point-translation coupling
         Txx = np.zeros((h, 3, 3))
-        np.add.at(Txx, point, np.einsum("mkc,mcd,mke->mde", A, R[frame], np.einsum("mkc,mcd->mkd", A, R[frame])))
+        np.add.at(Txx, point, np.einsum("mkc,mkd->mcd", AR, AR))
         ridge = 1e-9 * np.trace(Txx, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-12 * np.eye(3)
         Txx_inv = np.linalg.inv(Txx + ridge)  # [H, 3, 3]
         S = np.zeros((n, 3, n, 3))
@@ -396,7 +398,7 @@ def translations_from_rotations(R: np.ndarray, focal_px: float, cx: float, cy: f
         coupling = np.zeros((h, 3))
         np.add.at(coupling, point, np.einsum("mcd,md->mc", C, t[frame]))
         points = -np.einsum("hcd,hd->hc", Txx_inv, coupling)
-        depth = np.einsum("mij,mj->mi", R[frame], points[point])[:, 2] + t[frame, 2]
+        depth = np.einsum("mij,mj->mi", R_seen, points[point])[:, 2] + t[frame, 2]
         if (depth > 0).mean() < 0.5:
             t, points, depth = -t, -points, -depth
         weight = 1.0 / np.maximum(np.abs(depth), max(float(np.percentile(np.abs(depth), 5)), 1e-12))
