@@ -81,7 +81,13 @@ class SolverConfig:
     max_incremental_starts: int = 3
     """Most incremental (essential matrix + PnP) translating starts, after the freed rotation-only one."""
     screen_focal_agreement: float = 0.05
-    """Stop trying translating starts once two screen to focals this close (relative)."""
+    """Stop trying translating starts once one screens to a focal this close (relative) to another fit's, from a
+    start at least this far from that focal (a start that began there says nothing new)."""
+    start_spacing: float = 0.15
+    """Skip an incremental start from a focal hypothesis this close (relative) to one already tried or to a focal a
+    fit reached (the cross-check from the freed fit's focal is always made): such a start mostly ends in that basin,
+    and the hypotheses after it get the start instead (v43 facade without masks: the homography's 115 px and the
+    rotation model's 113 px both ended at 106 px, the start from 0.6 x width at the true 240 px)."""
     linear_restart: bool = True
     """Also restart the freed rotation-only translating fit from its own rotations, with every translation and point
     solved again at once by linear least squares (calib.initialise.translations_from_rotations): where its
@@ -174,6 +180,7 @@ class SolverConfig:
             (len(factors) >= 1 and _finite(*factors) and all(f > 0 for f in factors), "focal_factors",
              "give at least one factor > 0 (e.g. 0.6 1.2 2.4): without one the focal is not searched"),
             (self.max_incremental_starts >= 0, "max_incremental_starts", "must be >= 0"),
+            (_finite(self.start_spacing) and 0 <= self.start_spacing < 1, "start_spacing", "must be in [0, 1)"),
             (self.extra_translating_starts >= 0, "extra_translating_starts", "must be >= 0 (0: none)"),
             (_finite(self.extra_start_share_margin) and 0 <= self.extra_start_share_margin <= 1,
              "extra_start_share_margin", "must be in [0, 1]"),

@@ -211,7 +211,7 @@ class ModelFit:
     residual_term: float = float("nan")
     parallax_px: float = 0.0  # 90th percentile over its points of the parallax its cameras see (pixels)
     frames_explained: int = 0  # frames with at least SolverConfig.min_frame_inliers inlier observations
-    extra: bool = False  # from an extra start (SolverConfig.extra_translating_starts)
+    extra: bool = False  # from an extra start (SolverConfig.extra_translating_starts) or one beyond a consensus
     completed: bool = False  # a translating fit's full adjustment ran (else only its screening one)
     note: str = ""
 
@@ -319,10 +319,13 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
     that reaches planar or distant scenes under translation, where a homography also explains two views) and, with
     ``config.linear_restart``, that fit's rotations with its translations and points solved again linearly (not
     an independent start: it neither stops the incremental starts nor decides the extra ones), then incremental
-    reconstructions from the freed fit's focal and the focal hypotheses (at most ``config.max_incremental_starts``)
-    until one screens to a focal already found; then, where the lowest-scoring of these keeps less than
-    ``config.extra_starts_below_share`` of the observations, up to ``config.extra_translating_starts`` from the
-    focals not yet tried (``extra``)."""
+    reconstructions from the freed fit's focal and the focal hypotheses (at most ``config.max_incremental_starts``;
+    a hypothesis within ``config.start_spacing`` of a focal already tried or reached is skipped) until one screens
+    to a focal another fit reached from elsewhere (``config.screen_focal_agreement``; the starts after one that
+    screened to a focal from that very focal are ``extra``: v49 orbit distant, a start from 0.6 x width kept
+    57 % of the observations and scored lowest by giving up the near structure); then, where the
+    lowest-scoring of these keeps less than ``config.extra_starts_below_share`` of the observations, up to
+    ``config.extra_translating_starts`` from the focals not yet tried (``extra``)."""
     fits: list[ModelFit] = []
     restart: list[ModelFit] = []
     if rotation is not None:
@@ -340,15 +343,24 @@ def _translating_fits(obs: Observations, focals: list[float], rotation: ModelFit
         timings["bundle_adjustment"] = timings.get("bundle_adjustment", 0.0) + time.perf_counter() - tic
         focals = [fits[0].focal_px] + list(focals)  # first cross-check the freed solution's focal
     tried: list[float] = []
-    for focal0 in focals[: config.max_incremental_starts]:
+    band = config.screen_focal_agreement
+    agreed = False  # a fit screened to another's focal from a start at that focal
+    for focal0 in focals:
+        if len(tried) >= config.max_incremental_starts:
+            break
+        known = tried + [f.focal_px for f in fits + restart] if tried else []  # the cross-check is always made
+        if any(abs(focal0 - f) < config.start_spacing * f for f in known):
+            continue
         tried.append(focal0)
         fit = _incremental_fit(obs, focal0, cx, cy, config, timings)
         if fit is None:
             continue
-        agrees = any(abs(fit.focal_px - f.focal_px) < config.screen_focal_agreement * f.focal_px for f in fits)
+        near = [f for f in fits if abs(fit.focal_px - f.focal_px) < band * f.focal_px]
+        fit.extra = agreed  # a start beyond a consensus, held to the extra starts' inlier share (_eligible)
         fits.append(fit)
-        if agrees:
+        if any(abs(focal0 - f.focal_px) >= band * f.focal_px for f in near):
             break
+        agreed = agreed or bool(near)
     extra = 0
     if fits and config.extra_translating_starts:  # score the fits so far: is the best one poor?
         score_fits(fits, config.outlier_sigmas)

@@ -266,7 +266,8 @@ def test_extra_starts_try_each_focal_not_yet_tried_where_the_earlier_ones_fit_po
     extra = starts[len(regular):]
     assert len(extra) >= len(SolverConfig().focal_factors)
     assert all(abs(a - b) >= 0.01 * b for i, a in enumerate(extra) for b in regular[1:] + extra[:i])
-    assert [m["extra"] for m in more.models if m["model"] == "translating"] == [False] * len(regular) + [True] * len(extra)
+    flags = [m["extra"] for m in early.models if m["model"] == "translating"]  # some after the cross-check's consensus
+    assert [m["extra"] for m in more.models if m["model"] == "translating"] == flags + [True] * len(extra)
     assert abs(more.focal_px - st.focal_px) < 0.01 * st.focal_px
 
 
@@ -288,3 +289,47 @@ def test_a_model_that_leaves_frames_unregistered_is_not_eligible():
     assert partial.frames_explained == 7 and "3 frame(s) keep fewer than 6 inlier observations" in partial.note
     forced = _eligible([partial], var, SolverConfig(motion="translating"), obs)
     assert forced == [partial] and partial.note == ""
+
+
+def test_incremental_starts_skip_hypotheses_near_a_basin_already_found(monkeypatch):
+    import sc4dgs_ns.calib.solve as solve_module
+
+    def landscape(focal0: float) -> float:  # v43 facade without masks: starts under 130 px end at 106 px
+        return 106.0 if focal0 < 130 else 240.0
+
+    starts: list[float] = []
+
+    def fake_incremental_fit(obs, focal0, cx, cy, config, timings):
+        starts.append(focal0)
+        return solve_module.ModelFit("translating", "fake", None, np.ones(1, bool), np.ones(1, bool), np.zeros(1),
+                                     0.0, focal0, landscape(focal0), 1)
+
+    monkeypatch.setattr(solve_module, "_incremental_fit", fake_incremental_fit)
+    focals = [115.0, 113.0, 144.0, 288.0, 576.0]  # the homography's, the rotation model's, then 0.6 / 1.2 / 2.4 x 240
+    fits = solve_module._translating_fits(None, focals, None, 120.0, 90.0, SolverConfig(), {})
+    # 113 px lies within 15 % of the 115 px start; 106 px and 240 px differ, so 144 px does not stop the search;
+    # 288 px reaches 240 px from 20 % away: an independent agreement
+    assert starts == [115.0, 144.0, 288.0]
+    assert [f.focal_px for f in fits] == [106.0, 240.0, 240.0]
+    starts.clear()
+    solve_module._translating_fits(None, focals, None, 120.0, 90.0, SolverConfig(start_spacing=0.0), {})
+    assert starts == [115.0, 113.0]  # without the spacing the second start near 106 px agrees and stops the search
+
+
+def test_the_cross_check_from_the_freed_fit_does_not_stop_the_starts_by_agreeing_with_it():
+    st = make_tracks("orbit", 24, seed=1)
+    obs = tracks_to_observations(st.points_2d, st.point_ids, st.num_points)
+    result = solve(obs, st.width, st.height, SolverConfig())
+    models = [m for m in result.models if m["model"] == "translating"]
+    freed, cross_check = models[0], models[2]  # [freed, its linear restart, incremental starts ...]
+    assert cross_check["focal_init"] == pytest.approx(freed["focal_px"], rel=0.02)  # the winner is completed after
+    incremental = models[2:]
+    assert len(incremental) >= 2  # a later hypothesis is tried although the cross-check agreed with the freed fit
+    spacing = SolverConfig().start_spacing
+    for i, m in enumerate(incremental[1:], start=1):
+        reached = [f["focal_px"] for f in models[: 2 + i]] + [f["focal_init"] for f in incremental[:i]]
+        assert all(abs(m["focal_init"] - f) >= 0.9 * spacing * f for f in reached)  # (completion moves a focal)
+    # the cross-check agreed from the freed fit's own focal: the starts after it are held to the extra starts' share
+    assert abs(cross_check["focal_px"] - freed["focal_px"]) < SolverConfig().screen_focal_agreement * freed["focal_px"]
+    assert [m["extra"] for m in incremental] == [False] + [True] * (len(incremental) - 1)
+    assert abs(result.focal_px - st.focal_px) < 0.01 * st.focal_px
